@@ -1,0 +1,15 @@
+#!/usr/bin/env bash
+# The first command: installs everything into ./venv, builds the workspace, runs the main job.
+set -euo pipefail
+cd "$(dirname "$0")"
+PYTHON=${PYTHON:-python3.11}
+if [ ! -x venv/bin/python ]; then
+  "$PYTHON" -m venv venv
+fi
+venv/bin/python -m pip install --disable-pip-version-check -q -r requirements.txt
+source tools/env.sh
+colcon build --symlink-install --event-handlers console_cohesion- summary+
+source tools/env.sh
+if [ "${TAKSIE_SKIP_MAIN:-0}" != 1 ]; then
+  bash tools/main_job.sh
+fi

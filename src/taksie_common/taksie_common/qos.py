@@ -1,0 +1,18 @@
+"""rclpy QoS profiles for the contract's `QosSpec`s."""
+
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from .contract import Durability, QosSpec, Reliability, Stream
+
+_RELIABILITY = {Reliability.RELIABLE: ReliabilityPolicy.RELIABLE,
+                Reliability.BEST_EFFORT: ReliabilityPolicy.BEST_EFFORT}
+_DURABILITY = {Durability.VOLATILE: DurabilityPolicy.VOLATILE,
+               Durability.TRANSIENT_LOCAL: DurabilityPolicy.TRANSIENT_LOCAL}
+
+
+def profile(spec: QosSpec | Stream) -> QoSProfile:
+    if isinstance(spec, Stream):
+        spec = spec.qos
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=spec.depth,
+                      reliability=_RELIABILITY[spec.reliability],
+                      durability=_DURABILITY[spec.durability])

@@ -1,0 +1,297 @@
+"""The FR3 stand-in's controller and safety: what the real arm, CRISP and MoveIt Servo would do.
+
+ROS-free. `Bridge` takes commands in the contract's semantics and turns them into joint targets
+for `World` every physics tick:
+- pose targets (CRISP): clipped to `pose_clip` from the current pose, the last one held;
+- twists (MoveIt Servo, base frame): scaled to the speed caps, halted when older than
+  `twist_timeout` by stamp or by arrival;
+- gripper width (0 .. 0.08 m) and stop.
+The commanded TCP pose moves at most `max_linear_speed` / `max_angular_speed`; joint targets are
+clamped to the FR3 ranges and limited in velocity and acceleration. A violation (joint limit,
+joint velocity, self-collision, Cartesian velocity, a target jump) is a reflex: motion stops and
+every command is refused until `recover()`, as on the real arm.
+"""
+
+import math
+from dataclasses import dataclass, field
+from enum import Enum
+
+import numpy as np
+
+from taksie_common import contract, fr3, geometry, tasks
+from taksie_common.scene_state import SceneState
+
+from .world import CameraSpec, World
+
+MAX_REACH = 1.2  # m from the base: a target farther out is absurd, not a jump
+JOINT_LIMIT_MARGIN = 0.02  # rad past a range before it counts as a violation
+VELOCITY_MARGIN = 1.1  # measured joint speed above this times the limit is a violation
+WINDUP = 0.05  # m: the commanded pose never runs farther than this ahead of the measured one
+
+
+class Mode(Enum):
+    IDLE = 'idle'
+    MOVE = 'move'
+    REFLEX = 'reflex'
+
+
+class CommandRejected(ValueError):
+    """A command the bridge will not execute; the message says why."""
+
+
+@dataclass(frozen=True)
+class BridgeConfig:
+    physics_rate: float = 240.0
+    max_linear_speed: float = 0.25  # m/s, the cap a learned policy runs under
+    max_angular_speed: float = 1.0  # rad/s
+    pose_clip: float = contract.POSE_TARGET_CLIP
+    max_target_jump: float = 0.3  # m: a pose target this far from the TCP is a reflex
+    twist_timeout: float = contract.TWIST_TIMEOUT
+    camera: CameraSpec = field(default_factory=CameraSpec)
+
+    def __post_init__(self):
+        checks = (('physics_rate', 30.0, 5000.0), ('max_linear_speed', 0.0, fr3.CARTESIAN_SPEED_HARD),
+                  ('max_angular_speed', 0.0, fr3.CARTESIAN_ROT_SPEED_HARD),
+                  ('pose_clip', 0.0, 1.0), ('max_target_jump', 0.0, MAX_REACH),
+                  ('twist_timeout', 0.0, 10.0))
+        for name, lo, hi in checks:
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and lo < value <= hi):
+                raise ValueError(f'{name} = {value!r} must lie in ({lo}, {hi}]')
+        if self.max_target_jump <= self.pose_clip:
+            raise ValueError(f'max_target_jump ({self.max_target_jump}) must exceed '
+                             f'pose_clip ({self.pose_clip})')
+        for name in ('width', 'height'):
+            value = getattr(self.camera, name)
+            if not (isinstance(value, int) and 16 <= value <= 2048):
+                raise ValueError(f'camera {name} = {value!r} must be an integer in [16, 2048]')
+
+
+def _vector(values, n: int, what: str) -> np.ndarray:
+    v = np.asarray(values, dtype=float)
+    if v.shape != (n,) or not np.all(np.isfinite(v)):
+        raise CommandRejected(f'{what} must be {n} finite numbers, got {np.asarray(values).tolist()}')
+    return v
+
+
+def _check_frame(frame_id: str) -> None:
+    if frame_id not in fr3.BASE_FRAMES:
+        raise CommandRejected(f'frame_id {frame_id!r} is not the base frame '
+                              f'(expected one of {list(fr3.BASE_FRAMES)})')
+
+
+class Bridge:
+    def __init__(self, config: BridgeConfig = BridgeConfig(), *, seed: int = 0, gui: bool = False):
+        self.config = config
+        self.world = World(physics_rate=config.physics_rate, camera=config.camera, gui=gui)
+        self.errors: list = []  # reflex reasons since the last recovery
+        self.reset(seed=seed)
+
+    @property
+    def time(self) -> float:
+        return self.world.time
+
+    @property
+    def dt(self) -> float:
+        return self.world.dt
+
+    # --- scene ---------------------------------------------------------------------------------
+
+    def reset(self, *, seed: int | None = None, state: SceneState | None = None) -> SceneState:
+        """A new episode: a random scene from `seed`, or exactly `state`. Clears any reflex."""
+        if state is not None:
+            self.world.set_state(state)
+        else:
+            self.world.randomize(0 if seed is None else seed)
+        self.mode = Mode.IDLE
+        self.errors = []
+        self._hold_here()
+        self._gripper_target = self.world.gripper_width()
+        self.world.command_gripper(self._gripper_target)
+        self._task = None
+        self._task_start = None
+        return self.world.state()
+
+    def _hold_here(self) -> None:
+        self._cmd_pos, self._cmd_quat = self.world.tcp_pose()
+        self._q_cmd = self.world.arm_q()
+        self._dq_cmd = np.zeros(7)
+        self._target = None  # (pos, quat) of the held pose target
+        self._twist = None  # (linear, angular) of the latest twist
+        self._twist_time = -math.inf
+        self.commanded_twist = (np.zeros(3), np.zeros(3))
+        self.world.command_arm(self._q_cmd)
+
+    def scene_state(self) -> SceneState:
+        return self.world.state()
+
+    def set_task(self, name: str) -> None:
+        """Starts judging `name` from the scene as it is now (raises UnknownTaskError)."""
+        self._task = tasks.get(name)
+        self._task_start = self.world.state()
+
+    def task_success(self) -> tuple:
+        """(task name, success) of the task set by set_task, or (None, False)."""
+        if self._task is None:
+            return None, False
+        return self._task.name, bool(self._task.success(self._task_start, self.world.state()))
+
+    # --- commands ------------------------------------------------------------------------------
+
+    def _refuse_in_reflex(self) -> None:
+        if self.mode is Mode.REFLEX:
+            raise CommandRejected(f'in reflex ({", ".join(self.errors)}): call error recovery first')
+
+    def command_pose(self, position, orientation, frame_id: str) -> None:
+        """A CRISP pose target for fr3_hand_tcp in the base frame; quaternion x, y, z, w."""
+        pos = _vector(position, 3, 'target position')
+        quat = _vector(orientation, 4, 'target orientation')
+        _check_frame(frame_id)
+        norm = float(np.linalg.norm(quat))
+        if abs(norm - 1.0) > 0.1:
+            raise CommandRejected(f'target orientation has norm {norm:.3f}, not a unit quaternion')
+        if np.linalg.norm(pos) > MAX_REACH:
+            raise CommandRejected(f'target position {pos.round(3).tolist()} is {np.linalg.norm(pos):.2f} m '
+                                  f'from the base, beyond any reach ({MAX_REACH} m)')
+        self._refuse_in_reflex()
+        jump = float(np.linalg.norm(pos - self.world.tcp_pose()[0]))
+        if jump > self.config.max_target_jump:
+            self._reflex('cartesian_motion_generator_velocity_discontinuity',
+                         f'pose target {jump:.2f} m from the TCP (max_target_jump '
+                         f'{self.config.max_target_jump} m)')
+            return
+        self._target = (pos, quat / norm)
+        self._twist = None
+
+    def command_twist(self, linear, angular, frame_id: str, stamp: float | None) -> None:
+        """A MoveIt Servo twist (m/s, rad/s, base frame). `stamp` None or 0 means "now"."""
+        lin = _vector(linear, 3, 'twist linear')
+        ang = _vector(angular, 3, 'twist angular')
+        _check_frame(frame_id)
+        v, w = float(np.linalg.norm(lin)), float(np.linalg.norm(ang))
+        if v > fr3.CARTESIAN_SPEED_HARD or w > fr3.CARTESIAN_ROT_SPEED_HARD:
+            raise CommandRejected(f'twist of {v:.2f} m/s, {w:.2f} rad/s exceeds the FR3 hard limits '
+                                  f'({fr3.CARTESIAN_SPEED_HARD} m/s, {fr3.CARTESIAN_ROT_SPEED_HARD} rad/s)')
+        self._refuse_in_reflex()
+        if v > self.config.max_linear_speed:
+            lin = lin * (self.config.max_linear_speed / v)
+        if w > self.config.max_angular_speed:
+            ang = ang * (self.config.max_angular_speed / w)
+        self._twist = (lin, ang)
+        # Age by stamp and by arrival: a stream stamped by a clock other than ours still halts.
+        self._twist_time = self.time if not stamp else min(float(stamp), self.time)
+        self._target = None
+
+    def command_gripper(self, width: float) -> None:
+        w = float(width)
+        if not math.isfinite(w) or not (0.0 <= w <= fr3.GRIPPER_MAX_WIDTH):
+            raise CommandRejected(f'gripper width {width!r} m is outside [0, {fr3.GRIPPER_MAX_WIDTH}]')
+        self._gripper_target = w
+        self.world.command_gripper(w)
+
+    def stop_gripper(self) -> None:
+        self._gripper_target = self.world.gripper_width()
+        self.world.command_gripper(self._gripper_target)
+
+    def recover(self) -> str:
+        """Clears a reflex; the arm holds where it is and every old command is dropped."""
+        if self.mode is not Mode.REFLEX:
+            return 'no reflex to recover from'
+        cleared = ', '.join(self.errors)
+        self.errors = []
+        self.mode = Mode.IDLE
+        self._hold_here()
+        return f'recovered from {cleared}'
+
+    @property
+    def twist_active(self) -> bool:
+        return self._twist is not None and self.time - self._twist_time <= self.config.twist_timeout
+
+    # --- the control tick ----------------------------------------------------------------------
+
+    def step(self) -> None:
+        """One physics tick: command generation, joint limiting, physics, safety checks."""
+        if self.mode is not Mode.REFLEX:
+            self._generate()
+        self.world.step()
+        if self.mode is not Mode.REFLEX:
+            self._check_safety()
+
+    def _generate(self) -> None:
+        cfg, dt, w = self.config, self.dt, self.world
+        pos, quat = w.tcp_pose()
+        prev_pos, prev_quat = self._cmd_pos, self._cmd_quat
+        if self.twist_active:
+            lin, ang = self._twist
+            self._cmd_pos = self._cmd_pos + lin * dt
+            self._cmd_quat = geometry.normalize(geometry.mul(geometry.from_rotvec(ang * dt),
+                                                             self._cmd_quat))
+        elif self._target is not None:
+            goal_pos = pos + _clip_norm(self._target[0] - pos, cfg.pose_clip)
+            self._cmd_pos, self._cmd_quat = geometry.step_towards(
+                self._cmd_pos, self._cmd_quat, goal_pos, self._target[1],
+                cfg.max_linear_speed * dt, cfg.max_angular_speed * dt)
+        self._twist = self._twist if self.twist_active else None
+        self._cmd_pos = pos + _clip_norm(self._cmd_pos - pos, WINDUP)
+        self.commanded_twist = ((self._cmd_pos - prev_pos) / dt,
+                                geometry.rotation_between(prev_quat, self._cmd_quat) / dt)
+        moving = (np.linalg.norm(self.commanded_twist[0]) > 1e-4
+                  or np.linalg.norm(self.commanded_twist[1]) > 1e-3)
+        self.mode = Mode.MOVE if moving or np.any(np.abs(self._dq_cmd) > 1e-3) else Mode.IDLE
+
+        q_des = np.clip(w.ik(self._cmd_pos, self._cmd_quat, self._q_cmd), fr3.JOINT_LOWER,
+                        fr3.JOINT_UPPER)
+        err = q_des - self._q_cmd
+        # Fastest approach that can still stop at the target, then velocity and acceleration limits.
+        v_stop = np.sqrt(2 * fr3.JOINT_ACCELERATION * np.abs(err))
+        v = np.sign(err) * np.minimum(np.abs(err) / dt, v_stop)
+        a_step = fr3.JOINT_ACCELERATION * dt
+        v = np.clip(v, self._dq_cmd - a_step, self._dq_cmd + a_step)
+        v = np.clip(v, -fr3.JOINT_VELOCITY, fr3.JOINT_VELOCITY)
+        self._q_cmd = np.clip(self._q_cmd + v * dt, fr3.JOINT_LOWER, fr3.JOINT_UPPER)
+        self._dq_cmd = v
+        w.command_arm(self._q_cmd)
+
+    def _check_safety(self) -> None:
+        w = self.world
+        q, dq = w.arm_q(), w.arm_dq()
+        beyond = (q < fr3.JOINT_LOWER - JOINT_LIMIT_MARGIN) | (q > fr3.JOINT_UPPER + JOINT_LIMIT_MARGIN)
+        if beyond.any():
+            names = [fr3.ARM_JOINTS[i] for i in np.flatnonzero(beyond)]
+            self._reflex('joint_position_limits_violation', f'{names} outside the FR3 ranges')
+            return
+        fast = np.abs(dq) > VELOCITY_MARGIN * fr3.JOINT_VELOCITY
+        if fast.any():
+            names = [fr3.ARM_JOINTS[i] for i in np.flatnonzero(fast)]
+            self._reflex('joint_velocity_violation', f'{names} faster than the FR3 limits')
+            return
+        lin, ang = w.tcp_velocity()
+        if np.linalg.norm(lin) > fr3.CARTESIAN_SPEED_HARD or np.linalg.norm(ang) > fr3.CARTESIAN_ROT_SPEED_HARD:
+            self._reflex('cartesian_velocity_violation', 'TCP beyond the Cartesian hard limits')
+            return
+        touching = w.self_collisions()
+        if touching:
+            self._reflex('self_collision_avoidance_violation', f'links in contact: {touching}')
+
+    def _reflex(self, error: str, detail: str) -> None:
+        self.mode = Mode.REFLEX
+        self.errors.append(error)
+        self.reflex_detail = detail
+        self._q_cmd = self.world.arm_q()
+        self._dq_cmd = np.zeros(7)
+        self._target, self._twist = None, None
+        self.commanded_twist = (np.zeros(3), np.zeros(3))
+        self.world.command_arm(self._q_cmd)
+
+    # --- state out -----------------------------------------------------------------------------
+
+    def tcp_pose(self) -> tuple:
+        return self.world.tcp_pose()
+
+    def close(self) -> None:
+        self.world.close()
+
+
+def _clip_norm(v: np.ndarray, limit: float) -> np.ndarray:
+    n = float(np.linalg.norm(v))
+    return v if n <= limit else v * (limit / n)

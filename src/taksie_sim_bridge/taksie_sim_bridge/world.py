@@ -1,0 +1,321 @@
+"""The PyBullet world: the FR3 stand-in on a CALVIN-like desk, its scene state and its camera.
+
+ROS-free and command-free: `World` owns the physics client, resets and reads the scene, renders
+the camera and moves joints where it is told. Deciding where to move (targets, limits, safety) is
+`controller.py`'s job.
+"""
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import pybullet as pb
+
+from taksie_common import fr3
+from taksie_common.scene_state import (BLOCKS, SWITCH_ON, BlockState, SceneState)
+
+from . import assets
+
+ARM_EFFORT = np.array([87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0])  # Nm, FR3 torque limits
+FINGER_FORCE = 35.0  # N per finger; the Franka hand's continuous force is 70 N
+FINGER_SPEED = 0.1  # m/s per finger width change
+BUTTON_PRESSED = 0.008  # m of travel that counts as a press
+SETTLE_SECONDS = 0.4
+SOLVER_ITERATIONS = 20  # half the cost of PyBullet's 50 per step; stacks of three stay up
+
+
+@dataclass(frozen=True)
+class CameraSpec:
+    width: int = 200
+    height: int = 200
+    fov_deg: float = 52.0  # vertical
+    eye: tuple = (-0.15, -0.62, 0.95)  # over the robot's right shoulder
+    target: tuple = (0.56, 0.0, -0.08)
+    near: float = 0.05
+    far: float = 3.0
+
+    @property
+    def intrinsics(self) -> np.ndarray:
+        """3x3 K of the pinhole the renderer uses."""
+        f = (self.height / 2) / math.tan(math.radians(self.fov_deg) / 2)
+        return np.array([[f, 0, self.width / 2], [0, f, self.height / 2], [0, 0, 1.0]])
+
+
+class World:
+    def __init__(self, *, physics_rate: float = 240.0, camera: CameraSpec = CameraSpec(),
+                 gui: bool = False):
+        self.dt = 1.0 / physics_rate
+        self.camera = camera
+        self.client = pb.connect(pb.GUI if gui else pb.DIRECT)
+        self._pb = _Bound(self.client)
+        p = self._pb
+        p.setGravity(0, 0, -9.81)
+        p.setTimeStep(self.dt)
+        p.setPhysicsEngineParameter(numSolverIterations=SOLVER_ITERATIONS)
+        self.robot = p.loadURDF(str(assets.fr3_urdf()), useFixedBase=True,
+                                flags=pb.URDF_USE_SELF_COLLISION
+                                | pb.URDF_USE_SELF_COLLISION_EXCLUDE_PARENT)
+        self.desk = p.loadURDF(str(assets.desk_urdf()), useFixedBase=True)
+        self.blocks = {name: p.loadURDF(str(assets.block_urdf(name))) for name in BLOCKS}
+        self._index_joints()
+        # fr3_link7 and fr3_hand are joined through the massless fr3_link8: their meshes overlap.
+        for link in [self.hand_link] + self.finger_links:
+            p.setCollisionFilterPair(self.robot, self.robot, self.arm_joints[6], link, 0)
+        p.setCollisionFilterPair(self.robot, self.desk, -1, -1, 0)  # fr3_link0 sits on its stand
+        for body in self.blocks.values():
+            p.changeDynamics(body, -1, lateralFriction=0.9, spinningFriction=0.002,
+                             rollingFriction=0.0005)
+        for link in self.finger_links:
+            p.changeDynamics(self.robot, link, lateralFriction=1.5, spinningFriction=0.01)
+        self._view = pb.computeViewMatrix(camera.eye, camera.target, (0, 0, 1))
+        self._proj = pb.computeProjectionMatrixFOV(camera.fov_deg, camera.width / camera.height,
+                                                   camera.near, camera.far)
+        self.led = 0
+        self.lightbulb = 0
+        self._button_was_pressed = False
+        self.time = 0.0
+
+    # --- set-up -------------------------------------------------------------------------------
+
+    def _index_joints(self) -> None:
+        p = self._pb
+        names = {}
+        links = {}
+        for j in range(p.getNumJoints(self.robot)):
+            info = p.getJointInfo(self.robot, j)
+            names[info[1].decode()] = j
+            links[info[12].decode()] = j
+        self.arm_joints = [names[n] for n in fr3.ARM_JOINTS]
+        self.finger_joints = [names[n] for n in fr3.FINGER_JOINTS]
+        self.finger_links = [links['fr3_leftfinger'], links['fr3_rightfinger']]
+        self.tcp_link = links['fr3_hand_tcp']
+        self.hand_link = links['fr3_hand']
+        self.movable = [j for j in range(p.getNumJoints(self.robot))
+                        if p.getJointInfo(self.robot, j)[2] != pb.JOINT_FIXED]
+        self.desk_joint = {}
+        self.desk_link_surface = {-1: 'table'}
+        surface = {'tray': 'slider', 'drawer': 'drawer'}
+        for j in range(p.getNumJoints(self.desk)):
+            link = p.getJointInfo(self.desk, j)[12].decode()
+            self.desk_joint[link] = j
+            self.desk_link_surface[j] = surface.get(link, 'cabinet')
+        for link in ('drawer', 'door', 'button', 'switch'):
+            # Disable the default velocity motors; _apply_desk_forces sets friction and springs.
+            p.setJointMotorControl2(self.desk, self.desk_joint[link], pb.VELOCITY_CONTROL, force=0)
+        self._body_name = {self.robot: 'robot', **{b: n for n, b in self.blocks.items()}}
+
+    # --- scene state ----------------------------------------------------------------------------
+
+    def randomize(self, seed: int) -> SceneState:
+        """A CALVIN-style random initial scene: drawer, door, lights and blocks from the seed."""
+        rng = np.random.default_rng(seed)
+        drawer = float(rng.uniform(0.0, 0.03) if rng.random() < 0.5 else rng.uniform(0.16, 0.24))
+        slider = float(rng.uniform(0.0, assets.SLIDER_RANGE[1]))
+        led, bulb = int(rng.integers(2)), int(rng.integers(2))
+        switch = float(rng.uniform(0.055, 0.075) if bulb else rng.uniform(0.005, 0.025))
+        blocks = {}
+        placed = []
+        for name in BLOCKS:
+            where = rng.choice(['table', 'slider', 'drawer'], p=[0.7, 0.2, 0.1])
+            for _ in range(100):
+                if where == 'table':
+                    (x0, x1), (y0, y1) = assets.BLOCK_REGION
+                    z = assets.BLOCK_SIZE / 2
+                    dx = 0.0
+                elif where == 'slider':
+                    x0, x1 = assets.TRAY_X[0] + 0.035, assets.TRAY_X[1] - 0.035
+                    y0, y1 = assets.TRAY_Y[0] + 0.035, assets.TRAY_Y[1] - 0.035
+                    z = assets.TRAY_FLOOR_Z + assets.BLOCK_SIZE / 2
+                    dx = 0.0
+                else:
+                    (x0, x1), (y0, y1) = assets.DRAWER_INSIDE
+                    z = assets.DRAWER_FLOOR_Z + assets.BLOCK_SIZE / 2
+                    dx = -drawer
+                xy = np.array([rng.uniform(x0, x1) + dx, rng.uniform(y0, y1)])
+                if all(np.linalg.norm(xy - q) > 0.075 for q in placed):
+                    break
+            placed.append(xy)
+            yaw = rng.uniform(-math.pi, math.pi)
+            blocks[name] = BlockState(np.array([xy[0], xy[1], z + 0.002]),
+                                      np.array([0, 0, math.sin(yaw / 2), math.cos(yaw / 2)]))
+        state = SceneState(drawer=drawer, slider=slider, switch=switch, led=led, lightbulb=bulb,
+                           blocks=blocks, arm=list(fr3.HOME), gripper=fr3.GRIPPER_MAX_WIDTH)
+        self.set_state(state)
+        self.settle()
+        return self.state()
+
+    def set_state(self, state: SceneState) -> None:
+        """Puts the scene (and the arm, where the state gives it) exactly into `state`."""
+        p = self._pb
+        for link, value in (('drawer', state.drawer), ('door', state.slider),
+                            ('switch', state.switch), ('button', 0.0)):
+            p.resetJointState(self.desk, self.desk_joint[link], value, 0.0)
+        self.led = state.led
+        self.lightbulb = state.lightbulb
+        self._button_was_pressed = False
+        for name, b in state.blocks.items():
+            p.resetBasePositionAndOrientation(self.blocks[name], b.pos.tolist(), b.quat.tolist())
+            p.resetBaseVelocity(self.blocks[name], [0, 0, 0], [0, 0, 0])
+        if state.arm is not None:
+            for j, q in zip(self.arm_joints, state.arm):
+                p.resetJointState(self.robot, j, q, 0.0)
+            self.command_arm(np.asarray(state.arm))
+        if state.gripper is not None:
+            for j in self.finger_joints:
+                p.resetJointState(self.robot, j, state.gripper / 2, 0.0)
+            self.command_gripper(state.gripper)
+        self._update_lights()
+        p.performCollisionDetection()
+
+    def settle(self, seconds: float = SETTLE_SECONDS) -> None:
+        for _ in range(int(round(seconds / self.dt))):
+            self.step()
+
+    def state(self) -> SceneState:
+        p = self._pb
+        blocks = {}
+        for name, body in self.blocks.items():
+            pos, quat = p.getBasePositionAndOrientation(body)
+            blocks[name] = BlockState(np.array(pos), np.array(quat), self._contacts(body))
+        return SceneState(drawer=self._desk_q('drawer'), slider=self._desk_q('door'),
+                          switch=self._desk_q('switch'), led=self.led, lightbulb=self.lightbulb,
+                          blocks=blocks, arm=self.arm_q().tolist(), gripper=self.gripper_width(),
+                          stamp=self.time)
+
+    def _contacts(self, body: int) -> frozenset:
+        touching = set()
+        for c in self._pb.getContactPoints(bodyA=body):
+            other, link = c[2], c[4]
+            if other == self.desk:
+                touching.add(self.desk_link_surface.get(link, 'cabinet'))
+            elif other in self._body_name:
+                touching.add(self._body_name[other])
+        return frozenset(touching)
+
+    def _desk_q(self, link: str) -> float:
+        return float(self._pb.getJointState(self.desk, self.desk_joint[link])[0])
+
+    # --- physics ---------------------------------------------------------------------------------
+
+    def step(self) -> None:
+        self._apply_desk_forces()
+        self._pb.stepSimulation()
+        self.time += self.dt
+        pressed = self._desk_q('button') > BUTTON_PRESSED
+        if pressed and not self._button_was_pressed:
+            self.led = 1 - self.led
+        self._button_was_pressed = pressed
+        self._update_lights()
+
+    def _apply_desk_forces(self) -> None:
+        p = self._pb
+        for link, force in (('drawer', 4.0), ('door', 4.0), ('switch', 2.0)):
+            p.setJointMotorControl2(self.desk, self.desk_joint[link], pb.VELOCITY_CONTROL,
+                                    targetVelocity=0.0, force=force)  # dry friction
+        p.setJointMotorControl2(self.desk, self.desk_joint['button'], pb.POSITION_CONTROL,
+                                targetPosition=0.0, force=3.0, positionGain=0.05)  # spring
+
+    def _update_lights(self) -> None:
+        self.lightbulb = int(self._desk_q('switch') > SWITCH_ON)
+        p = self._pb
+        p.changeVisualShape(self.desk, self.desk_joint['led'], rgbaColor=assets.LED_COLOURS[self.led])
+        p.changeVisualShape(self.desk, self.desk_joint['bulb'],
+                            rgbaColor=assets.BULB_COLOURS[self.lightbulb])
+
+    # --- the arm ---------------------------------------------------------------------------------
+
+    def arm_q(self) -> np.ndarray:
+        return np.array([s[0] for s in self._pb.getJointStates(self.robot, self.arm_joints)])
+
+    def arm_dq(self) -> np.ndarray:
+        return np.array([s[1] for s in self._pb.getJointStates(self.robot, self.arm_joints)])
+
+    def arm_effort(self) -> np.ndarray:
+        return np.array([s[3] for s in self._pb.getJointStates(self.robot, self.arm_joints)])
+
+    def finger_q(self) -> np.ndarray:
+        return np.array([s[0] for s in self._pb.getJointStates(self.robot, self.finger_joints)])
+
+    def finger_dq(self) -> np.ndarray:
+        return np.array([s[1] for s in self._pb.getJointStates(self.robot, self.finger_joints)])
+
+    def gripper_width(self) -> float:
+        return float(self.finger_q().sum())
+
+    def tcp_pose(self) -> tuple:
+        """Position (3,) and quaternion (4,) x, y, z, w of fr3_hand_tcp in the base frame."""
+        s = self._pb.getLinkState(self.robot, self.tcp_link, computeForwardKinematics=True)
+        return np.array(s[4]), np.array(s[5])
+
+    def tcp_velocity(self) -> tuple:
+        s = self._pb.getLinkState(self.robot, self.tcp_link, computeLinkVelocity=True,
+                                  computeForwardKinematics=True)
+        return np.array(s[6]), np.array(s[7])
+
+    def ik(self, pos: np.ndarray, quat: np.ndarray, rest: np.ndarray) -> np.ndarray:
+        """Joint positions (7,) that put the TCP at (pos, quat), near `rest`, within FR3 ranges."""
+        n = len(self.movable)
+        lower = np.concatenate([fr3.JOINT_LOWER, np.zeros(n - 7)])
+        upper = np.concatenate([fr3.JOINT_UPPER, np.full(n - 7, 0.04)])
+        rest_all = np.concatenate([rest, self.finger_q()])
+        q = self._pb.calculateInverseKinematics(
+            self.robot, self.tcp_link, pos.tolist(), quat.tolist(),
+            lowerLimits=lower.tolist(), upperLimits=upper.tolist(),
+            jointRanges=(upper - lower).tolist(), restPoses=rest_all.tolist(),
+            maxNumIterations=50, residualThreshold=1e-5)
+        return np.array(q[:7])
+
+    def command_arm(self, q: np.ndarray) -> None:
+        self._pb.setJointMotorControlArray(self.robot, self.arm_joints, pb.POSITION_CONTROL,
+                                           targetPositions=q.tolist(), forces=ARM_EFFORT.tolist(),
+                                           positionGains=[0.3] * 7)
+
+    def command_gripper(self, width: float) -> None:
+        for j in self.finger_joints:
+            self._pb.setJointMotorControl2(self.robot, j, pb.POSITION_CONTROL,
+                                           targetPosition=width / 2, force=FINGER_FORCE,
+                                           maxVelocity=FINGER_SPEED / 2)
+
+    def self_collisions(self) -> list:
+        """(link, link) name pairs of the arm touching itself, fingers against each other aside."""
+        p = self._pb
+        pairs = set()
+        fingers = set(self.finger_links)
+        for c in p.getContactPoints(bodyA=self.robot, bodyB=self.robot):
+            a, b = sorted((c[3], c[4]))
+            if {a, b} <= fingers or c[8] > -1e-3:
+                continue
+            pairs.add((self._link_name(a), self._link_name(b)))
+        return sorted(pairs)
+
+    def _link_name(self, link: int) -> str:
+        return self._pb.getJointInfo(self.robot, link)[12].decode() if link >= 0 else 'fr3_link0'
+
+    # --- camera ----------------------------------------------------------------------------------
+
+    def render(self) -> np.ndarray:
+        """The static camera's RGB frame, (H, W, 3) uint8."""
+        c = self.camera
+        _, _, rgba, _, _ = self._pb.getCameraImage(
+            c.width, c.height, self._view, self._proj, renderer=pb.ER_TINY_RENDERER,
+            flags=pb.ER_NO_SEGMENTATION_MASK)
+        return np.asarray(rgba, dtype=np.uint8).reshape(c.height, c.width, 4)[:, :, :3].copy()
+
+    def close(self) -> None:
+        if self.client is not None and pb.isConnected(self.client):
+            pb.disconnect(self.client)
+        self.client = None
+
+
+class _Bound:
+    """pybullet with the physicsClientId filled in, so that several worlds can live in a process."""
+
+    def __init__(self, client: int):
+        self._client = client
+
+    def __getattr__(self, name):
+        fn = getattr(pb, name)
+
+        def call(*args, **kwargs):
+            return fn(*args, physicsClientId=self._client, **kwargs)
+        return call

@@ -1,0 +1,11 @@
+#!/usr/bin/env bash
+# The second command: every package's pytest suite (through colcon) and the graph-level tests.
+# Exits non-zero when any test fails.
+set -euo pipefail
+cd "$(dirname "$0")"
+source tools/env.sh
+status=0
+colcon test --return-code-on-test-failure --event-handlers console_direct+ || status=1
+colcon test-result --verbose || status=1
+python -m pytest -q tests || status=1
+exit $status
