@@ -114,8 +114,8 @@ def _rotated(block: str, sign: int) -> Detector:
             return False
         roll, pitch, yaw = relative_rpy(s.blocks[block].quat, n.blocks[block].quat)
         shift = np.linalg.norm(n.blocks[block].pos - s.blocks[block].pos)
-        return (ROTATE_MIN < sign * yaw < ROTATE_MAX and abs(roll) < TILT_MAX
-                and abs(pitch) < TILT_MAX and shift <= ROTATE_MAX_SHIFT)
+        return bool(ROTATE_MIN < sign * yaw < ROTATE_MAX and abs(roll) < TILT_MAX
+                    and abs(pitch) < TILT_MAX and shift <= ROTATE_MAX_SHIFT)
     return success
 
 
@@ -123,14 +123,14 @@ def _pushed(block: str, sign: int) -> Detector:
     def success(s: SceneState, n: SceneState) -> bool:
         if not (_on(s, block, 'table') and _on(n, block, 'table')):
             return False
-        return sign * (n.blocks[block].pos[1] - s.blocks[block].pos[1]) > PUSH_MOVE
+        return bool(sign * (n.blocks[block].pos[1] - s.blocks[block].pos[1]) > PUSH_MOVE)
     return success
 
 
 def _lifted(block: str, surface: str) -> Detector:
     def success(s: SceneState, n: SceneState) -> bool:
-        return (_on(s, block, surface) and _held(n, block)
-                and n.blocks[block].pos[2] - s.blocks[block].pos[2] > LIFT_HEIGHT)
+        return bool(_on(s, block, surface) and _held(n, block)
+                    and n.blocks[block].pos[2] - s.blocks[block].pos[2] > LIFT_HEIGHT)
     return success
 
 

@@ -27,6 +27,7 @@ MAX_REACH = 1.2  # m from the base: a target farther out is absurd, not a jump
 JOINT_LIMIT_MARGIN = 0.02  # rad past a range before it counts as a violation
 VELOCITY_MARGIN = 1.1  # measured joint speed above this times the limit is a violation
 WINDUP = 0.05  # m: the commanded pose never runs farther than this ahead of the measured one
+WINDUP_ANGLE = 0.2  # rad: likewise for its orientation
 
 
 class Mode(Enum):
@@ -42,6 +43,7 @@ class CommandRejected(ValueError):
 @dataclass(frozen=True)
 class BridgeConfig:
     physics_rate: float = 240.0
+    control_rate: float = 120.0  # Hz of the IK / joint-limiting loop (a divisor of physics_rate)
     max_linear_speed: float = 0.25  # m/s, the cap a learned policy runs under
     max_angular_speed: float = 1.0  # rad/s
     pose_clip: float = contract.POSE_TARGET_CLIP
@@ -58,6 +60,10 @@ class BridgeConfig:
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and lo < value <= hi):
                 raise ValueError(f'{name} = {value!r} must lie in ({lo}, {hi}]')
+        ratio = self.physics_rate / self.control_rate if self.control_rate > 0 else 0.0
+        if not (ratio >= 1 and abs(ratio - round(ratio)) < 1e-6):
+            raise ValueError(f'control_rate = {self.control_rate!r} must divide physics_rate '
+                             f'({self.physics_rate}) a whole number of times')
         if self.max_target_jump <= self.pose_clip:
             raise ValueError(f'max_target_jump ({self.max_target_jump}) must exceed '
                              f'pose_clip ({self.pose_clip})')
@@ -85,6 +91,8 @@ class Bridge:
         self.config = config
         self.world = World(physics_rate=config.physics_rate, camera=config.camera, gui=gui)
         self.errors: list = []  # reflex reasons since the last recovery
+        self._divider = round(config.physics_rate / config.control_rate)
+        self._ticks = 0
         self.reset(seed=seed)
 
     @property
@@ -210,15 +218,22 @@ class Bridge:
     # --- the control tick ----------------------------------------------------------------------
 
     def step(self) -> None:
-        """One physics tick: command generation, joint limiting, physics, safety checks."""
+        """One physics tick; command generation, joint limiting and safety checks at control_rate."""
+        control = self._ticks % self._divider == 0
         if self.mode is not Mode.REFLEX:
-            self._generate()
+            if control:
+                self._generate(self._divider * self.dt)
+            # Joint targets advance every physics tick at the velocity the control step chose.
+            self._q_cmd = np.clip(self._q_cmd + self._dq_cmd * self.dt, fr3.JOINT_LOWER,
+                                  fr3.JOINT_UPPER)
+            self.world.command_arm(self._q_cmd, self._dq_cmd)
+        self._ticks += 1
         self.world.step()
-        if self.mode is not Mode.REFLEX:
+        if control and self.mode is not Mode.REFLEX:
             self._check_safety()
 
-    def _generate(self) -> None:
-        cfg, dt, w = self.config, self.dt, self.world
+    def _generate(self, dt: float) -> None:
+        cfg, w = self.config, self.world
         pos, quat = w.tcp_pose()
         prev_pos, prev_quat = self._cmd_pos, self._cmd_quat
         if self.twist_active:
@@ -233,6 +248,10 @@ class Bridge:
                 cfg.max_linear_speed * dt, cfg.max_angular_speed * dt)
         self._twist = self._twist if self.twist_active else None
         self._cmd_pos = pos + _clip_norm(self._cmd_pos - pos, WINDUP)
+        lead = geometry.rotation_between(quat, self._cmd_quat)
+        if np.linalg.norm(lead) > WINDUP_ANGLE:
+            self._cmd_quat = geometry.normalize(geometry.mul(
+                geometry.from_rotvec(_clip_norm(lead, WINDUP_ANGLE)), quat))
         self.commanded_twist = ((self._cmd_pos - prev_pos) / dt,
                                 geometry.rotation_between(prev_quat, self._cmd_quat) / dt)
         moving = (np.linalg.norm(self.commanded_twist[0]) > 1e-4
@@ -247,14 +266,11 @@ class Bridge:
         v = np.sign(err) * np.minimum(np.abs(err) / dt, v_stop)
         a_step = fr3.JOINT_ACCELERATION * dt
         v = np.clip(v, self._dq_cmd - a_step, self._dq_cmd + a_step)
-        v = np.clip(v, -fr3.JOINT_VELOCITY, fr3.JOINT_VELOCITY)
-        self._q_cmd = np.clip(self._q_cmd + v * dt, fr3.JOINT_LOWER, fr3.JOINT_UPPER)
-        self._dq_cmd = v
-        w.command_arm(self._q_cmd)
+        self._dq_cmd = np.clip(v, -fr3.JOINT_VELOCITY, fr3.JOINT_VELOCITY)
 
     def _check_safety(self) -> None:
         w = self.world
-        q, dq = w.arm_q(), w.arm_dq()
+        q, dq, _ = w.arm_state()
         beyond = (q < fr3.JOINT_LOWER - JOINT_LIMIT_MARGIN) | (q > fr3.JOINT_UPPER + JOINT_LIMIT_MARGIN)
         if beyond.any():
             names = [fr3.ARM_JOINTS[i] for i in np.flatnonzero(beyond)]

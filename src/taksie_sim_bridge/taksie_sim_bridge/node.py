@@ -5,6 +5,7 @@ clock. Every decision (limits, reflexes, stale commands, success) lives in the c
 """
 
 import json
+import math
 import time
 
 import rclpy
@@ -29,6 +30,7 @@ from .core import Bridge, BridgeConfig, CommandRejected, Mode
 from .world import CameraSpec
 
 DIAGNOSTIC_NAME = 'franka_sim: robot state'
+WAKE_PERIOD = 1 / 60  # s of sim time between executor wake-ups (commands are read at 60 Hz)
 
 
 def _float(lo: float, hi: float, text: str) -> ParameterDescriptor:
@@ -46,9 +48,10 @@ PARAMETERS = {
     'gui': (False, ParameterDescriptor(description='open the PyBullet GUI', read_only=True)),
     'real_time_factor': (1.0, _float(0.0, 100.0, 'sim seconds per wall second; 0 = as fast as possible')),
     'physics_rate': (240.0, _float(30.0, 5000.0, 'physics steps per sim second (Hz)')),
+    'control_rate': (120.0, _float(15.0, 5000.0, 'IK and joint limiting rate (Hz), divides physics_rate')),
     'joint_states_rate': (30.0, _float(1.0, 1000.0, '/joint_states rate (Hz)')),
     'gripper_states_rate': (15.0, _float(1.0, 1000.0, '/franka_gripper/joint_states rate (Hz)')),
-    'franka_states_rate': (240.0, _float(1.0, 5000.0,
+    'franka_states_rate': (120.0, _float(1.0, 5000.0,
                                          '/franka/joint_states and broadcaster pose/twist rate (Hz), '
                                          'capped at physics_rate; the real robot runs 1 kHz')),
     'scene_state_rate': (15.0, _float(1.0, 1000.0, '/sim/scene_state and /sim/task_success rate (Hz)')),
@@ -77,6 +80,7 @@ class SimBridgeNode(Node):
         camera = CameraSpec(width=p['camera_width'], height=p['camera_height'],
                             fov_deg=p['camera_fov_deg'])
         self.bridge = Bridge(BridgeConfig(physics_rate=p['physics_rate'],
+                                          control_rate=p['control_rate'],
                                           max_linear_speed=p['max_linear_speed'],
                                           max_angular_speed=p['max_angular_speed'],
                                           max_target_jump=p['max_target_jump'],
@@ -89,6 +93,7 @@ class SimBridgeNode(Node):
                        for key in ('joint_states', 'gripper_states', 'franka_states', 'scene_state',
                                    'diagnostics', 'camera')}
         self._last_mode = None
+        self._rejections = {}  # command kind -> (wall time last logged, repeats since)
 
         pub = self.create_publisher
         self.pub_franka_js = pub(JointState, c.FRANKA_JOINT_STATES.topic, profile(c.FRANKA_JOINT_STATES))
@@ -112,12 +117,15 @@ class SimBridgeNode(Node):
         self.create_service(Trigger, c.GRIPPER_STOP[0], self._on_gripper_stop)
         self.create_service(Trigger, c.ERROR_RECOVERY[0], self._on_recover)
 
+        # The executor wakes every WAKE_PERIOD sim seconds and steps the physics that is due: waking
+        # it for every physics step would spend more time in rclpy's wait set than in the sim.
         self._rtf = p['real_time_factor']
-        self._wall = Clock(clock_type=ClockType.STEADY_TIME)
+        self._batch = max(1, round(WAKE_PERIOD / self.bridge.dt))
         self._wall_start = time.monotonic()
         self._sim_start = self.bridge.time
-        period = 0.0 if self._rtf == 0 else self.bridge.dt / self._rtf
-        self.timer = self.create_timer(period, self._on_timer, clock=self._wall)
+        period = 0.0 if self._rtf == 0 else self._batch * self.bridge.dt / self._rtf
+        self.timer = self.create_timer(period, self._on_timer,
+                                       clock=Clock(clock_type=ClockType.STEADY_TIME))
         self._publish_scene()
         self.get_logger().info(
             f'FR3 sim bridge up: seed {p["seed"]}, {p["camera_width"]}x{p["camera_height"]} camera '
@@ -126,22 +134,20 @@ class SimBridgeNode(Node):
     # --- the sim loop --------------------------------------------------------------------------
 
     def _on_timer(self) -> None:
-        if self._rtf == 0:
+        n = self._batch
+        if self._rtf > 0:  # real time (or a multiple): step what is due, catching up 0.1 s at most
+            due = (time.monotonic() - self._wall_start) * self._rtf - (self.bridge.time - self._sim_start)
+            n = min(int(due / self.bridge.dt), max(self._batch, int(0.1 / self.bridge.dt)))
+        for _ in range(n):
             self._tick_once()
-            return
-        due = (time.monotonic() - self._wall_start) * self._rtf
-        # Catch up at most 0.1 sim seconds per callback, so a stall does not become a burst.
-        for _ in range(max(1, int(0.1 / self.bridge.dt))):
-            if self.bridge.time - self._sim_start >= due:
-                break
-            self._tick_once()
+        if n:
+            self.pub_clock.publish(ClockMsg(clock=convert.to_time(self.bridge.time)))
 
     def _tick_once(self) -> None:
         b = self.bridge
         b.step()
         self._tick += 1
         now = b.time
-        self.pub_clock.publish(ClockMsg(clock=convert.to_time(now)))
         e = self._every
         if self._tick % e['franka_states'] == 0:
             self._publish_franka_states(now)
@@ -160,8 +166,7 @@ class SimBridgeNode(Node):
 
     def _publish_franka_states(self, now: float) -> None:
         w = self.bridge.world
-        self.pub_franka_js.publish(convert.joint_state(fr3.ARM_JOINTS, w.arm_q(), w.arm_dq(),
-                                                       w.arm_effort(), now))
+        self.pub_franka_js.publish(convert.joint_state(fr3.ARM_JOINTS, *w.arm_state(), now))
         pos, quat = w.tcp_pose()
         self.pub_pose.publish(convert.pose_stamped(pos, quat, now, 'base'))
         lin, ang = self.bridge.commanded_twist
@@ -169,9 +174,10 @@ class SimBridgeNode(Node):
 
     def _publish_joint_states(self, now: float) -> None:
         w = self.bridge.world
+        q, dq, effort = w.arm_state()
         self.pub_js.publish(convert.joint_state(
-            fr3.ARM_JOINTS + fr3.FINGER_JOINTS, list(w.arm_q()) + list(w.finger_q()),
-            list(w.arm_dq()) + list(w.finger_dq()), list(w.arm_effort()) + [0.0, 0.0], now))
+            fr3.ARM_JOINTS + fr3.FINGER_JOINTS, list(q) + list(w.finger_q()),
+            list(dq) + list(w.finger_dq()), list(effort) + [0.0, 0.0], now))
 
     def _publish_camera(self, now: float) -> None:
         w = self.bridge.world
@@ -213,7 +219,15 @@ class SimBridgeNode(Node):
     # --- commands ------------------------------------------------------------------------------
 
     def _reject(self, what: str, err: Exception) -> None:
-        self.get_logger().error(f'{what} rejected: {err}', throttle_duration_sec=1.0)
+        """Logs a refused command; a stream of them is logged once a second per command kind."""
+        now = time.monotonic()
+        last, suppressed = self._rejections.get(what, (-math.inf, 0))
+        if now - last < 1.0:
+            self._rejections[what] = (last, suppressed + 1)
+            return
+        more = f' ({suppressed} more suppressed)' if suppressed else ''
+        self.get_logger().error(f'{what} rejected: {err}{more}')
+        self._rejections[what] = (now, 0)
 
     def _on_pose(self, msg: PoseStamped) -> None:
         pos, quat = convert.pose_to_arrays(msg)

@@ -99,9 +99,7 @@ class World:
             link = p.getJointInfo(self.desk, j)[12].decode()
             self.desk_joint[link] = j
             self.desk_link_surface[j] = surface.get(link, 'cabinet')
-        for link in ('drawer', 'door', 'button', 'switch'):
-            # Disable the default velocity motors; _apply_desk_forces sets friction and springs.
-            p.setJointMotorControl2(self.desk, self.desk_joint[link], pb.VELOCITY_CONTROL, force=0)
+        self._apply_desk_forces()
         self._body_name = {self.robot: 'robot', **{b: n for n, b in self.blocks.items()}}
 
     # --- scene state ----------------------------------------------------------------------------
@@ -198,16 +196,17 @@ class World:
     # --- physics ---------------------------------------------------------------------------------
 
     def step(self) -> None:
-        self._apply_desk_forces()
         self._pb.stepSimulation()
         self.time += self.dt
         pressed = self._desk_q('button') > BUTTON_PRESSED
-        if pressed and not self._button_was_pressed:
-            self.led = 1 - self.led
+        led = 1 - self.led if pressed and not self._button_was_pressed else self.led
         self._button_was_pressed = pressed
-        self._update_lights()
+        if led != self.led or int(self._desk_q('switch') > SWITCH_ON) != self.lightbulb:
+            self.led = led
+            self._update_lights()
 
     def _apply_desk_forces(self) -> None:
+        """Dry friction on the drawer, door and switch, a spring under the button (motors persist)."""
         p = self._pb
         for link, force in (('drawer', 4.0), ('door', 4.0), ('switch', 2.0)):
             p.setJointMotorControl2(self.desk, self.desk_joint[link], pb.VELOCITY_CONTROL,
@@ -224,14 +223,14 @@ class World:
 
     # --- the arm ---------------------------------------------------------------------------------
 
+    def arm_state(self) -> tuple:
+        """Positions, velocities and efforts (7,) of the arm joints."""
+        states = self._pb.getJointStates(self.robot, self.arm_joints)
+        return (np.array([s[0] for s in states]), np.array([s[1] for s in states]),
+                np.array([s[3] for s in states]))
+
     def arm_q(self) -> np.ndarray:
-        return np.array([s[0] for s in self._pb.getJointStates(self.robot, self.arm_joints)])
-
-    def arm_dq(self) -> np.ndarray:
-        return np.array([s[1] for s in self._pb.getJointStates(self.robot, self.arm_joints)])
-
-    def arm_effort(self) -> np.ndarray:
-        return np.array([s[3] for s in self._pb.getJointStates(self.robot, self.arm_joints)])
+        return self.arm_state()[0]
 
     def finger_q(self) -> np.ndarray:
         return np.array([s[0] for s in self._pb.getJointStates(self.robot, self.finger_joints)])
@@ -265,10 +264,13 @@ class World:
             maxNumIterations=50, residualThreshold=1e-5)
         return np.array(q[:7])
 
-    def command_arm(self, q: np.ndarray) -> None:
+    def command_arm(self, q: np.ndarray, dq: np.ndarray | None = None) -> None:
+        """Joint position targets (7,), with the velocity (7,) they move at, if they move."""
+        dq = np.zeros(7) if dq is None else dq
         self._pb.setJointMotorControlArray(self.robot, self.arm_joints, pb.POSITION_CONTROL,
-                                           targetPositions=q.tolist(), forces=ARM_EFFORT.tolist(),
-                                           positionGains=[0.3] * 7)
+                                           targetPositions=q.tolist(), targetVelocities=dq.tolist(),
+                                           forces=ARM_EFFORT.tolist(), positionGains=[0.3] * 7,
+                                           velocityGains=[1.0] * 7)
 
     def command_gripper(self, width: float) -> None:
         for j in self.finger_joints:
