@@ -22,6 +22,7 @@ def conj(q: np.ndarray) -> np.ndarray:
 
 
 def from_rotvec(v: np.ndarray) -> np.ndarray:
+    v = np.asarray(v, dtype=float)
     angle = float(np.linalg.norm(v))
     if angle < 1e-12:
         return np.array([0.0, 0.0, 0.0, 1.0])

@@ -18,9 +18,12 @@ def executable(package: str, name: str) -> Path:
     return path
 
 
-def start(package: str, name: str, params: dict | None = None, *, log=None) -> subprocess.Popen:
-    """`ros2 run package name --ros-args -p k:=v ...` as a child process in its own group."""
+def start(package: str, name: str, params: dict | None = None, *, params_file: Path | None = None,
+          log=None) -> subprocess.Popen:
+    """`ros2 run package name --ros-args [--params-file f] -p k:=v ...` in its own process group."""
     cmd = [str(executable(package, name)), '--ros-args']
+    if params_file is not None:
+        cmd += ['--params-file', str(params_file)]
     for key, value in (params or {}).items():
         if isinstance(value, bool):
             value = str(value).lower()

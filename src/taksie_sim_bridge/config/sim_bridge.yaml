@@ -1,0 +1,25 @@
+# Parameters of `ros2 run taksie_sim_bridge node` (defaults). Use with
+#   --ros-args --params-file $(ros2 pkg prefix taksie_sim_bridge)/share/taksie_sim_bridge/config/sim_bridge.yaml
+sim_bridge:
+  ros__parameters:
+    seed: 0  # seed of the initial random scene
+    gui: false  # open the PyBullet GUI
+    real_time_factor: 1.0  # sim seconds per wall second; 0 = as fast as possible
+    physics_rate: 240.0  # physics steps per sim second (Hz)
+    control_rate: 120.0  # IK and joint limiting rate (Hz), divides physics_rate
+    joint_states_rate: 30.0  # /joint_states rate (Hz)
+    gripper_states_rate: 15.0  # /franka_gripper/joint_states rate (Hz)
+    franka_states_rate: 120.0  # /franka/joint_states and broadcaster pose/twist rate (Hz), capped at physics_rate; the real robot runs 1 kHz
+    scene_state_rate: 15.0  # /sim/scene_state and /sim/task_success rate (Hz)
+    diagnostics_rate: 1.0  # /diagnostics rate (Hz); mode changes go out at once
+    camera_rate: 30.0  # camera frames per sim second (Hz)
+    camera_width: 200  # camera image width (px)
+    camera_height: 200  # camera image height (px)
+    camera_fov_deg: 52.0  # vertical field of view (deg)
+    image_topic: "/camera/color/image_raw"  # camera image topic
+    camera_info_topic: "/camera/color/camera_info"  # camera info topic
+    camera_frame_id: "camera_color_optical_frame"  # camera frame
+    max_linear_speed: 0.25  # TCP speed cap (m/s)
+    max_angular_speed: 1.0  # TCP rotation speed cap (rad/s)
+    max_target_jump: 0.3  # a pose target farther than this from the TCP is a reflex (m)
+    twist_timeout: 0.1  # a twist older than this halts the arm (s)
