@@ -68,7 +68,10 @@ class SceneState:
     def from_dict(cls, d: dict) -> 'SceneState':
         try:
             blocks = {}
-            for name, b in d.get('blocks', {}).items():
+            raw_blocks = d.get('blocks', {})
+            if not isinstance(raw_blocks, dict):
+                raise SceneStateError('blocks must map block names to {"pos": [...], "quat": [...]}')
+            for name, b in raw_blocks.items():
                 if name not in BLOCKS:
                     raise SceneStateError(f'unknown block {name!r}; blocks are {BLOCKS}')
                 pos = np.asarray(b['pos'], dtype=float)
@@ -78,10 +81,18 @@ class SceneState:
                 norm = np.linalg.norm(quat)
                 if not np.isfinite(norm) or norm < 1e-6:
                     raise SceneStateError(f'block {name!r}: quaternion {quat.tolist()} is not a rotation')
-                blocks[name] = BlockState(pos, quat / norm, frozenset(b.get('contacts', ())))
+                contacts = b.get('contacts', [])
+                if not isinstance(contacts, (list, tuple)) or not set(contacts) <= set(SURFACES):
+                    raise SceneStateError(f'block {name!r}: contacts {contacts!r} must be a list of '
+                                          f'{SURFACES}')
+                blocks[name] = BlockState(pos, quat / norm, frozenset(contacts))
+            lights = {}
+            for key in ('led', 'lightbulb'):
+                if d[key] not in (0, 1) or isinstance(d[key], float) and not d[key].is_integer():
+                    raise SceneStateError(f'{key} must be 0 or 1, got {d[key]!r}')
+                lights[key] = int(d[key])
             state = cls(drawer=float(d['drawer']), slider=float(d['slider']),
-                        switch=float(d['switch']), led=int(d['led']),
-                        lightbulb=int(d['lightbulb']), blocks=blocks,
+                        switch=float(d['switch']), blocks=blocks, **lights,
                         arm=None if d.get('arm') is None else [float(v) for v in d['arm']],
                         gripper=None if d.get('gripper') is None else float(d['gripper']),
                         stamp=float(d.get('stamp', 0.0)))
@@ -113,6 +124,9 @@ class SceneState:
         for name, value in (('led', self.led), ('lightbulb', self.lightbulb)):
             if value not in (0, 1):
                 raise SceneStateError(f'{name} must be 0 or 1, got {value}')
+        if self.lightbulb != int(self.switch > SWITCH_ON):
+            raise SceneStateError(f'lightbulb = {self.lightbulb} contradicts switch = {self.switch:.3f} '
+                                  f'(the bulb is on exactly when the switch is past {SWITCH_ON})')
         if self.arm is not None and len(self.arm) != 7:
             raise SceneStateError(f'arm needs 7 joint positions, got {len(self.arm)}')
         for b in self.blocks.values():

@@ -150,9 +150,11 @@ def _stacked(s: SceneState, n: SceneState) -> bool:
 
 
 def _unstacked(s: SceneState, n: SceneState) -> bool:
+    """The top block of a stack now rests on the table, off the block it was on."""
     for top, bottom in _stacked_pairs(s):
         t = n.blocks.get(top)
-        if t is not None and bottom not in t.contacts and 'robot' not in t.contacts and t.contacts:
+        if t is not None and bottom not in t.contacts and 'robot' not in t.contacts \
+                and 'table' in t.contacts:
             return True
     return False
 

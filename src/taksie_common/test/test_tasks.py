@@ -263,11 +263,11 @@ def test_drawer_and_slider_thresholds_are_calvins():
     assert not TASKS['move_slider_left'].success(s, replace(s, slider=0.145))
 
 
-def test_stacking_on_a_second_block_also_unstacks_from_the_first():
+def test_moving_the_top_block_onto_another_block_is_a_stack_not_an_unstack():
     start = stacked(scene(), 'blue', 'red')
     now = stacked(moved(start, 'red', contacts=('table',)), 'blue', 'pink')
     assert TASKS['stack_block'].success(start, now)
-    assert TASKS['unstack_block'].success(start, now)
+    assert not TASKS['unstack_block'].success(start, now)  # it must end on the table
 
 
 def test_lift_precondition_needs_a_free_block():

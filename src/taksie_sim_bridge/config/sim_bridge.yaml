@@ -22,4 +22,5 @@ sim_bridge:
     max_linear_speed: 0.25  # TCP speed cap (m/s)
     max_angular_speed: 1.0  # TCP rotation speed cap (rad/s)
     max_target_jump: 0.3  # a pose target farther than this from the TCP is a reflex (m)
+    max_contact_force: 60.0  # net external force that triggers a cartesian_reflex (N)
     twist_timeout: 0.1  # a twist older than this halts the arm (s)

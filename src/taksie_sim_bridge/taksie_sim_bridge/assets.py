@@ -185,7 +185,7 @@ DESK_JOINTS = {
     'cabinet': ('fixed', (1, 0, 0), (0, 0)),
     'drawer': ('prismatic', (-1, 0, 0), DRAWER_RANGE),
     'door': ('prismatic', (0, 1, 0), SLIDER_RANGE),
-    'button': ('prismatic', (0, 0, -1), (0.0, 0.012)),
+    'button': ('prismatic', (0, 0, -1), (0.0, 0.025)),
     'switch': ('prismatic', (0, 1, 0), SWITCH_RANGE),
     'led': ('fixed', (1, 0, 0), (0, 0)),
     'bulb': ('fixed', (1, 0, 0), (0, 0)),

@@ -8,7 +8,7 @@ for `World` every physics tick:
 - gripper width (0 .. 0.08 m) and stop.
 The commanded TCP pose moves at most `max_linear_speed` / `max_angular_speed`; joint targets are
 clamped to the FR3 ranges and limited in velocity and acceleration. A violation (joint limit,
-joint velocity, self-collision, Cartesian velocity, a target jump) is a reflex: motion stops and
+joint velocity, self-collision, Cartesian velocity, contact force, a target jump) is a reflex: motion stops and
 every command is refused until `recover()`, as on the real arm.
 """
 
@@ -49,13 +49,14 @@ class BridgeConfig:
     pose_clip: float = contract.POSE_TARGET_CLIP
     max_target_jump: float = 0.3  # m: a pose target this far from the TCP is a reflex
     twist_timeout: float = contract.TWIST_TIMEOUT
+    max_contact_force: float = 60.0  # N of net external force before a cartesian_reflex
     camera: CameraSpec = field(default_factory=CameraSpec)
 
     def __post_init__(self):
         checks = (('physics_rate', 30.0, 5000.0), ('max_linear_speed', 0.0, fr3.CARTESIAN_SPEED_HARD),
                   ('max_angular_speed', 0.0, fr3.CARTESIAN_ROT_SPEED_HARD),
                   ('pose_clip', 0.0, 1.0), ('max_target_jump', 0.0, MAX_REACH),
-                  ('twist_timeout', 0.0, 10.0))
+                  ('twist_timeout', 0.0, 10.0), ('max_contact_force', 0.0, 1000.0))
         for name, lo, hi in checks:
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and lo < value <= hi):
@@ -284,6 +285,11 @@ class Bridge:
         lin, ang = w.tcp_velocity()
         if np.linalg.norm(lin) > fr3.CARTESIAN_SPEED_HARD or np.linalg.norm(ang) > fr3.CARTESIAN_ROT_SPEED_HARD:
             self._reflex('cartesian_velocity_violation', 'TCP beyond the Cartesian hard limits')
+            return
+        force = w.external_force()
+        if force > self.config.max_contact_force:
+            self._reflex('cartesian_reflex', f'external force {force:.0f} N exceeds '
+                         f'{self.config.max_contact_force:.0f} N')
             return
         touching = w.self_collisions()
         if touching:

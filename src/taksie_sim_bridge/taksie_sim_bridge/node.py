@@ -66,6 +66,7 @@ PARAMETERS = {
     'max_linear_speed': (0.25, _float(0.01, fr3.CARTESIAN_SPEED_HARD, 'TCP speed cap (m/s)')),
     'max_angular_speed': (1.0, _float(0.01, fr3.CARTESIAN_ROT_SPEED_HARD, 'TCP rotation speed cap (rad/s)')),
     'max_target_jump': (0.3, _float(0.05, 1.2, 'a pose target farther than this from the TCP is a reflex (m)')),
+    'max_contact_force': (60.0, _float(1.0, 1000.0, 'net external force that triggers a cartesian_reflex (N)')),
     'twist_timeout': (c.TWIST_TIMEOUT, _float(0.01, 10.0, 'a twist older than this halts the arm (s)')),
 }
 
@@ -84,7 +85,8 @@ class SimBridgeNode(Node):
                                           max_linear_speed=p['max_linear_speed'],
                                           max_angular_speed=p['max_angular_speed'],
                                           max_target_jump=p['max_target_jump'],
-                                          twist_timeout=p['twist_timeout'], camera=camera),
+                                          twist_timeout=p['twist_timeout'],
+                                          max_contact_force=p['max_contact_force'], camera=camera),
                              seed=p['seed'], gui=p['gui'])
         self.episode = 0
         self.request_id = None

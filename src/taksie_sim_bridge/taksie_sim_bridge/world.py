@@ -290,6 +290,17 @@ class World:
             pairs.add((self._link_name(a), self._link_name(b)))
         return sorted(pairs)
 
+    def external_force(self) -> float:
+        """Magnitude (N) of the net contact force the scene exerts on the arm and hand.
+
+        A grasp squeezes with opposite finger forces that cancel; pressing into the desk does not.
+        """
+        total = np.zeros(3)
+        for c in self._pb.getContactPoints(bodyA=self.robot):
+            if c[2] != self.robot:
+                total += c[9] * np.asarray(c[7])  # normal force along the normal on B, onto A
+        return float(np.linalg.norm(total))
+
     def _link_name(self, link: int) -> str:
         return self._pb.getJointInfo(self.robot, link)[12].decode() if link >= 0 else 'fr3_link0'
 

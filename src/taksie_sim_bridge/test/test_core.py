@@ -144,6 +144,24 @@ def test_self_collision_is_a_reflex(bridge):
     bridge.command_gripper(0.04)  # the hand is a device of its own, as on the real arm
 
 
+def test_pressing_into_the_desk_is_a_contact_reflex_not_a_push_through(bridge):
+    pos, quat = bridge.tcp_pose()
+    target = np.array([0.5, 0.0, -0.05])  # 5 cm below the desk top
+    for _ in range(150):
+        if bridge.mode is Mode.REFLEX:
+            break
+        here = bridge.tcp_pose()[0]
+        bridge.command_pose(here + _towards(target - here, 0.08), quat, 'base')
+        run(bridge, 1 / 15)
+    assert bridge.errors == ['cartesian_reflex']
+    assert bridge.tcp_pose()[0][2] > -0.01  # the fingertips stopped at the surface
+
+
+def _towards(d: np.ndarray, step: float) -> np.ndarray:
+    n = np.linalg.norm(d)
+    return d if n <= step else d * (step / n)
+
+
 @pytest.mark.parametrize('call, match', [
     (lambda b, p, q: b.command_pose([math.nan, 0, 0], q, 'base'), 'finite'),
     (lambda b, p, q: b.command_pose(p, q, 'world'), 'frame_id'),
