@@ -1,0 +1,1 @@
+"""Teleoperation, episode recording, scripted demonstrations and bag replay."""
