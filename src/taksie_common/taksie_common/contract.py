@@ -68,12 +68,20 @@ ERROR_RECOVERY = ('/franka/error_recovery', 'std_srvs/srv/Trigger')
 POSE_TARGET_CLIP = 0.1  # m: CRISP clips a target to this distance from the current pose
 TWIST_TIMEOUT = 0.1  # s: MoveIt Servo halts on a command older than this
 
+# The session: what a demonstration records beside the robot's topics.
+INSTRUCTION = Stream('/instruction', 'std_msgs/msg/String', LATCHED)
+EPISODE_METADATA = Stream('/episode/metadata', 'std_msgs/msg/String', LATCHED)  # JSON
+
 # Sim-only interfaces, all under /sim (JSON in std_msgs/String, see taksie_common.scene_state).
 SIM_RESET = Stream('/sim/reset', 'std_msgs/msg/String', RELIABLE_10)
 SIM_SCENE_STATE = Stream('/sim/scene_state', 'std_msgs/msg/String', LATCHED, 15.0)
 SIM_TASK = Stream('/sim/task', 'std_msgs/msg/String', RELIABLE_10)
 SIM_TASK_SUCCESS = Stream('/sim/task_success', 'std_msgs/msg/String', LATCHED, 15.0)
 CLOCK = Stream('/clock', 'rosgraph_msgs/msg/Clock', QosSpec(Reliability.RELIABLE, 1))
+
+# What one demonstration bag holds: camera, robot state, the commands sent, language, metadata.
+RECORDED = (CAMERA_IMAGE, CAMERA_INFO, JOINT_STATES, CURRENT_POSE, GRIPPER_JOINT_STATES,
+            TARGET_POSE, SERVO_TWIST, GRIPPER_WIDTH, INSTRUCTION, EPISODE_METADATA)
 
 ROBOT_PUBLISHES = (FRANKA_JOINT_STATES, JOINT_STATES, CURRENT_POSE, DESIRED_EE_TWIST,
                    GRIPPER_JOINT_STATES, CAMERA_IMAGE, CAMERA_INFO, DIAGNOSTICS)

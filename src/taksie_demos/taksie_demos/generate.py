@@ -1,0 +1,166 @@
+"""`ros2 run taksie_demos generate`: scripted demonstrations of every task, recorded as bags.
+
+    ros2 run taksie_demos generate --out bags/sim --per-task 10 [--tasks open_drawer ...]
+        [--workers 2] [--seed 0] [--storage sqlite3|mcap] [--size 96]
+
+Each worker process runs a whole graph on its own ROS domain: the sim bridge (fast mode), the
+teleop node, the recorder and the scripted operator, talking over Fast DDS as on a real session.
+Jobs are (task, index) pairs with a seed derived from (--seed, task, index), so a demo does not
+depend on which worker ran it or in what order. Demos that fail their detector are discarded and
+logged. Writes `manifest.json` (one entry per kept demo, plus the discarded ones) and
+`manifest.md` (statistics) into --out.
+"""
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from taksie_common import tasks
+
+from .operator_node import CONTROL_RATE, episode_seed
+
+DOMAIN_BASE = 60  # ROS_DOMAIN_ID of worker 0; each worker gets its own domain
+
+
+def jobs_for(task_names: list, per_task: int, base_seed: int) -> list:
+    return [{'task': t, 'index': i, 'seed': episode_seed(base_seed, t, i)}
+            for i in range(per_task) for t in task_names]
+
+
+def run_worker(jobs: list, out: Path, storage: str, size: int, results: Path) -> None:
+    """Inside a worker process: the graph, then each job in turn (results as JSON lines)."""
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.parameter import Parameter
+
+    from taksie_sim_bridge.node import SimBridgeNode
+
+    from .operator_node import DemoClient, Driver, run_episode
+    from .recorder import RecorderNode
+    from .teleop import TeleopNode
+
+    rclpy.init()
+    sim_time = Parameter('use_sim_time', value=True)
+    bridge = SimBridgeNode(parameter_overrides=[
+        Parameter('real_time_factor', value=0.0), Parameter('camera_width', value=size),
+        Parameter('camera_height', value=size)])
+    teleop = TeleopNode(parameter_overrides=[sim_time])
+    recorder = RecorderNode(parameter_overrides=[
+        sim_time, Parameter('out_dir', value=str(out)), Parameter('storage', value=storage)])
+    client = DemoClient(parameter_overrides=[sim_time])
+    executor = SingleThreadedExecutor()
+    for node in (bridge, teleop, recorder, client):
+        executor.add_node(node)
+    driver = Driver(executor, client)
+    with open(results, 'a') as log:
+        for job in jobs:
+            wall = time.monotonic()
+            try:
+                record = run_episode(driver, job['task'], job['seed'])
+            except (TimeoutError, RuntimeError) as err:
+                record = {'task': job['task'], 'seed': job['seed'], 'success': False, 'reason': str(err)}
+            record.update(index=job['index'], wall_s=round(time.monotonic() - wall, 2), storage=storage)
+            if record.get('bag'):
+                record['bag'] = str(Path(record['bag']).relative_to(out))
+            log.write(json.dumps(record) + '\n')
+            log.flush()
+            state = 'ok' if record['success'] else f'DISCARDED ({record.get("reason")})'
+            print(f'{job["task"]} #{job["index"]} seed {job["seed"]}: {state}', flush=True)
+    executor.shutdown()
+    for node in (client, recorder, teleop, bridge):
+        node.destroy_node()
+    rclpy.try_shutdown()
+
+
+def statistics(kept: list, discarded: list) -> str:
+    steps = np.array([r['steps'] for r in kept]) if kept else np.zeros(1)
+    speeds = np.array([r['operator_speed'] for r in kept]) if kept else np.zeros(1)
+    lines = [f'{len(kept)} demos kept, {len(discarded)} discarded; '
+             f'length {steps.min()}..{steps.max()} steps at {CONTROL_RATE:.0f} Hz '
+             f'(mean {steps.mean():.1f}, median {np.median(steps):.0f}); '
+             f'operator speed {speeds.min():.2f}..{speeds.max():.2f}x (median {np.median(speeds):.2f})',
+             '', '| task | kept | discarded | steps min | mean | max | speed min | max |',
+             '|---|---|---|---|---|---|---|---|']
+    for name in sorted({r['task'] for r in kept + discarded}):
+        k = [r for r in kept if r['task'] == name]
+        d = sum(1 for r in discarded if r['task'] == name)
+        if k:
+            s = [r['steps'] for r in k]
+            v = [r['operator_speed'] for r in k]
+            lines.append(f'| {name} | {len(k)} | {d} | {min(s)} | {np.mean(s):.1f} | {max(s)} | '
+                         f'{min(v):.2f} | {max(v):.2f} |')
+        else:
+            lines.append(f'| {name} | 0 | {d} | - | - | - | - | - |')
+    return '\n'.join(lines) + '\n'
+
+
+def main(argv=None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
+    parser.add_argument('--out', type=Path, default=Path('bags/sim'))
+    parser.add_argument('--per-task', type=int, default=10)
+    parser.add_argument('--tasks', nargs='+', default=sorted(tasks.TASKS))
+    parser.add_argument('--workers', type=int, default=2)
+    parser.add_argument('--seed', type=int, default=0)
+    parser.add_argument('--storage', choices=('sqlite3', 'mcap'), default='sqlite3')
+    parser.add_argument('--size', type=int, default=96, help='camera width and height (px)')
+    parser.add_argument('--worker-jobs', type=Path, help=argparse.SUPPRESS)
+    parser.add_argument('--worker-results', type=Path, help=argparse.SUPPRESS)
+    args = parser.parse_args(argv)
+    if args.worker_jobs:
+        run_worker(json.loads(args.worker_jobs.read_text()), args.out, args.storage, args.size,
+                   args.worker_results)
+        return
+    for name in args.tasks:
+        tasks.get(name)
+    if args.per_task < 1 or args.workers < 1:
+        parser.error('--per-task and --workers must be at least 1')
+    args.out.mkdir(parents=True, exist_ok=True)
+    all_jobs = jobs_for(args.tasks, args.per_task, args.seed)
+    work = args.out / '.work'
+    work.mkdir(exist_ok=True)
+    procs = []
+    start = time.monotonic()
+    for w in range(args.workers):
+        share = all_jobs[w::args.workers]
+        if not share:
+            continue
+        (work / f'jobs{w}.json').write_text(json.dumps(share))
+        (work / f'results{w}.jsonl').write_text('')
+        env = dict(os.environ, ROS_DOMAIN_ID=str(DOMAIN_BASE + w),
+                   ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
+        procs.append(subprocess.Popen(
+            [sys.executable, '-m', 'taksie_demos.generate', '--out', str(args.out),
+             '--storage', args.storage, '--size', str(args.size),
+             '--worker-jobs', str(work / f'jobs{w}.json'),
+             '--worker-results', str(work / f'results{w}.jsonl')], env=env))
+    codes = [p.wait() for p in procs]
+    records = [json.loads(line) for w in range(len(procs))
+               for line in (work / f'results{w}.jsonl').read_text().splitlines() if line]
+    wall = time.monotonic() - start
+    kept = sorted((r for r in records if r['success']), key=lambda r: (r['task'], r['index']))
+    discarded = [r for r in records if not r['success']]
+    manifest = {'seed': args.seed, 'per_task': args.per_task, 'storage': args.storage,
+                'camera_size': args.size, 'wall_seconds': round(wall, 1), 'workers': args.workers,
+                'demos': kept, 'discarded': discarded}
+    (args.out / 'manifest.json').write_text(json.dumps(manifest, indent=1) + '\n')
+    stats = statistics(kept, discarded)
+    rate = len(records) / wall * 60
+    stats = f'{rate:.1f} demos attempted per minute ({args.workers} workers, {wall:.0f} s)\n\n' + stats
+    (args.out / 'manifest.md').write_text(stats)
+    print(stats)
+    for w in range(len(procs)):
+        (work / f'jobs{w}.json').unlink()
+        (work / f'results{w}.jsonl').unlink()
+    work.rmdir()
+    if any(codes):
+        sys.exit(f'a worker failed (exit codes {codes})')
+
+
+if __name__ == '__main__':
+    main()

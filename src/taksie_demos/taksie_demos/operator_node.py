@@ -1,0 +1,189 @@
+"""`ros2 run taksie_demos operator`: the scripted teleoperator, one demonstration per run.
+
+    ros2 run taksie_demos operator --ros-args -p task:=open_drawer -p seed:=3 -p use_sim_time:=true
+
+It plays the human at the teleop device: it publishes `/teleop/twist`, `/teleop/enable` and
+`/teleop/gripper` (the teleop node turns them into arm commands) and drives the recorder's
+services, exactly as a person with a SpaceMouse would. Against the sim it also uses the sim-only
+`/sim/reset` (to set the scene up) and `/sim/task_success` (to judge the episode); a failed
+episode is discarded by the recorder and logged. Needs the sim bridge, the teleop node and the
+recorder running (`generate` runs all of them for you).
+"""
+
+import json
+import sys
+import time
+import zlib
+
+import numpy as np
+import rclpy
+from geometry_msgs.msg import PoseStamped, TwistStamped
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Bool, Float64, String
+from std_srvs.srv import SetBool, Trigger
+
+from taksie_common import contract as c
+from taksie_common import convert, tasks
+from taksie_common.qos import profile
+from taksie_common.scene_state import SceneState
+
+from .operator import Operator, Style, arrange
+from .teleop import TELEOP_ENABLE, TELEOP_GRIPPER, TELEOP_TWIST
+
+CONTROL_RATE = 15.0  # Hz: the operator's hand updates the device this often
+SETTLE = 0.5  # s of sim time after the operator lets go, before success is read
+STEP_BUDGET = 400  # control steps a demonstration may take (CALVIN allows 360 per task)
+
+
+def episode_seed(base: int, task: str, index: int) -> int:
+    """A stable seed per (base seed, task, demo index), independent of job order."""
+    return zlib.crc32(f'{base}/{task}/{index}'.encode()) & 0x7FFFFFFF
+
+
+class DemoClient(Node):
+    """The operator's ROS end: what it publishes, what it reads. Passive: `run_episode` drives it."""
+
+    def __init__(self, **kwargs):
+        super().__init__('operator', **kwargs)
+        self.scene = None
+        self.success = None
+        self.tcp = None
+        self.gripper_width = None
+        self.create_subscription(String, c.SIM_SCENE_STATE.topic, self._on_scene, profile(c.SIM_SCENE_STATE))
+        self.create_subscription(String, c.SIM_TASK_SUCCESS.topic, self._on_success, profile(c.SIM_TASK_SUCCESS))
+        self.create_subscription(PoseStamped, c.CURRENT_POSE.topic, self._on_pose, profile(c.CURRENT_POSE))
+        self.create_subscription(JointState, c.GRIPPER_JOINT_STATES.topic, self._on_gripper,
+                                 profile(c.GRIPPER_JOINT_STATES))
+        self.pub_twist = self.create_publisher(TwistStamped, TELEOP_TWIST, 10)
+        self.pub_enable = self.create_publisher(Bool, TELEOP_ENABLE, 10)
+        self.pub_gripper = self.create_publisher(Float64, TELEOP_GRIPPER, 10)
+        self.pub_reset = self.create_publisher(String, c.SIM_RESET.topic, profile(c.SIM_RESET))
+        self.pub_task = self.create_publisher(String, c.SIM_TASK.topic, profile(c.SIM_TASK))
+        self.pub_instruction = self.create_publisher(String, c.INSTRUCTION.topic, profile(c.INSTRUCTION))
+        self.pub_metadata = self.create_publisher(String, c.EPISODE_METADATA.topic, profile(c.EPISODE_METADATA))
+        self.start_recording = self.create_client(Trigger, '/recorder/start')
+        self.stop_recording = self.create_client(SetBool, '/recorder/stop')
+
+    def _on_scene(self, msg):
+        self.scene = json.loads(msg.data)
+
+    def _on_success(self, msg):
+        self.success = json.loads(msg.data)
+
+    def _on_pose(self, msg):
+        self.tcp = convert.pose_to_arrays(msg)
+
+    def _on_gripper(self, msg):
+        self.gripper_width = float(sum(msg.position))
+
+    def now(self) -> float:
+        return self.get_clock().now().nanoseconds * 1e-9
+
+
+class Driver:
+    """Spins an executor until conditions hold (wall-clock timeouts)."""
+
+    def __init__(self, executor, client: DemoClient):
+        self.executor, self.client = executor, client
+
+    def until(self, condition, what: str, timeout: float = 30.0) -> None:
+        end = time.monotonic() + timeout
+        while not condition():
+            if time.monotonic() > end:
+                raise TimeoutError(f'timed out after {timeout} s waiting for {what}')
+            self.executor.spin_once(timeout_sec=0.01)
+
+    def call(self, cli, request, what: str):
+        self.until(cli.service_is_ready, f'the {what} service')
+        future = cli.call_async(request)
+        self.until(future.done, f'the {what} response')
+        return future.result()
+
+    def reset(self, request: dict) -> SceneState:
+        cl = self.client
+        rid = f'{request.get("seed", "state")}-{time.monotonic_ns()}'
+        cl.pub_reset.publish(String(data=json.dumps(dict(request, id=rid))))
+        self.until(lambda: cl.scene is not None and cl.scene.get('request_id') == rid, 'the reset')
+        return SceneState.from_dict(cl.scene)
+
+    def sim_sleep(self, seconds: float) -> None:
+        end = self.client.now() + seconds
+        self.until(lambda: self.client.now() >= end, f'{seconds} s of sim time')
+
+
+def run_episode(driver: Driver, task: str, seed: int) -> dict:
+    """One demonstration of `task` from the scene of `seed`; returns its record."""
+    cl = driver.client
+    rng = np.random.default_rng(seed)
+    style = Style.sample(rng)
+    driver.until(lambda: cl.scene is not None and cl.tcp is not None
+                 and cl.gripper_width is not None, 'the robot and the sim')
+    start = arrange(task, driver.reset({'seed': int(seed)}), rng)
+    if start is None:
+        return {'task': task, 'seed': seed, 'success': False, 'reason': 'cannot arrange the scene'}
+    driver.reset({'state': start.to_dict()})
+    instruction = tasks.get(task).instruction
+    metadata = {'task': task, 'seed': int(seed), 'instruction': instruction,
+                'operator_speed': round(style.speed, 3), 'source': 'scripted'}
+    cl.pub_instruction.publish(String(data=instruction))
+    cl.pub_metadata.publish(String(data=json.dumps(metadata)))
+    operator = Operator(task, start, rng, style)
+    recording = False
+    steps = 0
+    next_step = cl.now()
+    try:
+        while True:
+            driver.until(lambda: cl.now() >= next_step, 'the next control step')
+            now = cl.now()
+            next_step = now + 1.0 / CONTROL_RATE
+            if operator.phase == 'demo' and not recording:
+                cl.success = None
+                cl.pub_task.publish(String(data=task))
+                driver.until(lambda: cl.success is not None and cl.success['task'] == task,
+                             'the task to start')
+                result = driver.call(cl.start_recording, Trigger.Request(), 'recorder start')
+                if not result.success:
+                    raise RuntimeError(f'recorder refused to start: {result.message}')
+                recording = True
+            cmd = operator.update(cl.tcp[0], cl.tcp[1], cl.gripper_width, now)
+            cl.pub_enable.publish(Bool(data=bool(cmd.enable)))
+            cl.pub_gripper.publish(Float64(data=float(cmd.gripper)))
+            if cmd.enable:
+                cl.pub_twist.publish(convert.twist_stamped(cmd.linear, cmd.angular, now, 'base'))
+            steps += recording
+            if cmd.done or steps >= STEP_BUDGET:
+                break
+    finally:
+        cl.pub_enable.publish(Bool(data=False))  # the human lets go
+    driver.sim_sleep(SETTLE)
+    success = bool(recording and cl.success and cl.success['task'] == task and cl.success['success'])
+    stop = driver.call(cl.stop_recording, SetBool.Request(data=success), 'recorder stop') if recording else None
+    return dict(metadata, success=success, steps=steps,
+                bag=stop.message if stop is not None and success else None,
+                reason=None if success else ('step budget' if steps >= STEP_BUDGET else 'detector'))
+
+
+def main(args=None) -> None:
+    rclpy.init(args=args)
+    client = DemoClient()
+    client.declare_parameter('task', 'open_drawer')
+    client.declare_parameter('seed', 0)
+    executor = SingleThreadedExecutor()
+    executor.add_node(client)
+    code = 1
+    try:
+        task = client.get_parameter('task').value
+        tasks.get(task)
+        record = run_episode(Driver(executor, client), task, client.get_parameter('seed').value)
+        print(json.dumps(record))
+        code = 0 if record['success'] else 1
+    except (tasks.UnknownTaskError, TimeoutError, RuntimeError) as err:
+        client.get_logger().error(str(err))
+    except KeyboardInterrupt:
+        pass
+    finally:
+        client.destroy_node()
+        rclpy.try_shutdown()
+    sys.exit(code)
