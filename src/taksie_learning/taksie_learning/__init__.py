@@ -1,0 +1,1 @@
+"""The learned parts every TaKSIE node shares (ROS-free)."""
