@@ -171,6 +171,7 @@ class RecorderNode(Node):
         if c.EPISODE_METADATA.topic in self.counts:
             self.writer.write(c.EPISODE_METADATA.topic, end_ns,
                               serialize_message(String(data=json.dumps(summary))))
+        self.writer.set_custom_data('taksie_metadata', json.dumps(summary))
         self.writer.close()
         self.writer, self.path = None, None
         return summary

@@ -1,0 +1,144 @@
+"""The recorder on a real graph: every message at the recorded rates lands in the bag."""
+
+import json
+import time
+
+import numpy as np
+import pytest
+import rclpy
+from rclpy.context import Context
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, QoSProfile
+from std_msgs.msg import String, UInt32
+from std_srvs.srv import SetBool, Trigger
+
+from taksie_common import convert
+from taksie_common.bags import open_bag
+from taksie_demos.recorder import RecorderNode
+from taksie_sim_bridge.node import SimBridgeNode
+
+LATCHED = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+TOPICS = ['/camera/color/image_raw', '/camera/color/camera_info', '/joint_states',
+          '/franka_robot_state_broadcaster/current_pose', '/franka_gripper/joint_states',
+          '/instruction', '/episode/metadata', '/probe/seq:std_msgs/msg/UInt32']
+
+
+class Session:
+    def __init__(self, out, storage='sqlite3'):
+        self.ctx = Context()
+        rclpy.init(context=self.ctx)
+        sim = Parameter('use_sim_time', value=True)
+        self.bridge = SimBridgeNode(context=self.ctx, parameter_overrides=[
+            Parameter('real_time_factor', value=1.0), Parameter('camera_width', value=64),
+            Parameter('camera_height', value=64)])
+        self.recorder = RecorderNode(context=self.ctx, parameter_overrides=[
+            sim, Parameter('out_dir', value=str(out)), Parameter('storage', value=storage),
+            Parameter('topics', value=TOPICS)])
+        self.probe = Node('probe', context=self.ctx, parameter_overrides=[sim])
+        self.executor = SingleThreadedExecutor(context=self.ctx)
+        for n in (self.bridge, self.recorder, self.probe):
+            self.executor.add_node(n)
+        self.seq = self.probe.create_publisher(UInt32, '/probe/seq', 100)
+        self.instruction = self.probe.create_publisher(String, '/instruction', LATCHED)
+        self.metadata = self.probe.create_publisher(String, '/episode/metadata', LATCHED)
+        self.start = self.probe.create_client(Trigger, '/recorder/start')
+        self.stop = self.probe.create_client(SetBool, '/recorder/stop')
+        self.sent = 0
+        self.spin_until(lambda: self.start.service_is_ready() and self.seq.get_subscription_count() > 0)
+        self.instruction.publish(String(data='open the drawer'))
+        self.metadata.publish(String(data=json.dumps({'task': 'open_drawer', 'seed': 4})))
+        self.spin(0.3)
+
+    def spin_until(self, cond, timeout=20.0):
+        end = time.monotonic() + timeout
+        while not cond():
+            assert time.monotonic() < end
+            self.executor.spin_once(timeout_sec=0.005)
+
+    def spin(self, seconds, publish_seq=False):
+        end = time.monotonic() + seconds
+        next_pub = time.monotonic()
+        while time.monotonic() < end:
+            if publish_seq and time.monotonic() >= next_pub:  # 200 Hz
+                self.seq.publish(UInt32(data=self.sent))
+                self.sent += 1
+                next_pub += 0.005
+            self.executor.spin_once(timeout_sec=0.001)
+
+    def call(self, cli, req):
+        f = cli.call_async(req)
+        self.spin_until(f.done)
+        return f.result()
+
+    def close(self):
+        self.executor.shutdown()
+        for n in (self.probe, self.recorder, self.bridge):
+            n.destroy_node()
+        rclpy.shutdown(context=self.ctx)
+
+
+@pytest.mark.parametrize('storage', ['sqlite3', 'mcap'])
+def test_recorded_episode_reads_back_with_every_message(tmp_path, storage):
+    s = Session(tmp_path, storage)
+    try:
+        started = s.call(s.start, Trigger.Request())
+        assert started.success
+        s.spin(2.0, publish_seq=True)
+        stopped = s.call(s.stop, SetBool.Request(data=True))
+        counts = dict(s.recorder.counts)
+    finally:
+        s.close()
+    bag = started.message
+    assert stopped.message == bag
+    with open_bag(bag) as reader:
+        assert {t: i.count for t, i in reader.topics.items()} == {
+            t.split(':')[0]: counts[t.split(':')[0]] + (t == '/episode/metadata') for t in TOPICS}
+        seqs = [reader.deserialize(m.raw, m.msgtype).data for m in reader.messages(['/probe/seq'])]
+        stamps = [convert.from_time(reader.deserialize(m.raw, m.msgtype).header.stamp)
+                  for m in reader.messages(['/camera/color/image_raw'])]
+        meta = [json.loads(reader.deserialize(m.raw, m.msgtype).data)
+                for m in reader.messages(['/episode/metadata'])]
+        instruction = [reader.deserialize(m.raw, m.msgtype).data for m in reader.messages(['/instruction'])]
+    # Every probe message from the first recorded one on, in order and none missing.
+    assert len(seqs) > 300 and seqs == list(range(seqs[0], seqs[0] + len(seqs)))
+    # Every camera frame (30 Hz of sim time) between the first and the last.
+    gaps = np.diff(stamps)
+    assert len(stamps) > 45 and np.all(gaps < 1.5 / 30)
+    assert instruction == ['open the drawer']
+    assert meta[0] == {'task': 'open_drawer', 'seed': 4}
+    assert meta[-1]['success'] is True and meta[-1]['counts']['/probe/seq'] == len(seqs)
+
+
+def test_failed_episode_is_discarded(tmp_path):
+    s = Session(tmp_path)
+    try:
+        bag = s.call(s.start, Trigger.Request()).message
+        s.spin(0.3)
+        stopped = s.call(s.stop, SetBool.Request(data=False))
+    finally:
+        s.close()
+    assert stopped.message.startswith('discarded')
+    assert not (tmp_path / bag).exists() and list(tmp_path.iterdir()) == []
+
+
+def test_recorder_stopped_mid_episode_keeps_everything(tmp_path):
+    s = Session(tmp_path)
+    bag = s.call(s.start, Trigger.Request()).message
+    s.spin(1.0, publish_seq=True)
+    counts = None
+    try:
+        s.recorder.destroy_node()  # what Ctrl-C does: the bag is closed, success unknown
+        counts = dict(s.recorder.counts)
+    finally:
+        s.executor.shutdown()
+        s.probe.destroy_node()
+        s.bridge.destroy_node()
+        rclpy.shutdown(context=s.ctx)
+    with open_bag(bag) as reader:
+        seqs = [reader.deserialize(m.raw, m.msgtype).data for m in reader.messages(['/probe/seq'])]
+        meta = [json.loads(reader.deserialize(m.raw, m.msgtype).data)
+                for m in reader.messages(['/episode/metadata'])]
+    assert len(seqs) == counts['/probe/seq'] > 100
+    assert meta[-1]['success'] is None
