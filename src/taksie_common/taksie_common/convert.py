@@ -4,6 +4,8 @@ Readers are duck-typed on field names, so they take rclpy messages and rosbags' 
 alike; writers build rclpy messages.
 """
 
+import io
+
 import numpy as np
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import PoseStamped, TwistStamped
@@ -47,6 +49,18 @@ def image_to_rgb(msg) -> np.ndarray:
     if channels == 1:
         return np.repeat(pixels, 3, axis=2)
     return pixels[:, :, list(order)].copy() if order != (0, 1, 2) else pixels[:, :, :3].copy()
+
+
+def compressed_to_rgb(msg) -> np.ndarray:
+    """A sensor_msgs/CompressedImage (JPEG or PNG, whatever `format` says) as (H, W, 3) uint8 RGB."""
+    from PIL import Image as PILImage, UnidentifiedImageError
+    data = bytes(msg.data)
+    try:
+        with PILImage.open(io.BytesIO(data), formats=['JPEG', 'PNG']) as img:
+            return np.asarray(img.convert('RGB')).copy()
+    except (UnidentifiedImageError, OSError, SyntaxError, ValueError) as err:
+        raise ImageError(f'compressed image (format {msg.format!r}, {len(data)} bytes) is not a '
+                         f'readable JPEG or PNG: {err}') from err
 
 
 def rgb_to_image(rgb: np.ndarray, stamp: float, frame_id: str) -> Image:
