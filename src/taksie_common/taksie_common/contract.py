@@ -72,6 +72,12 @@ TWIST_TIMEOUT = 0.1  # s: MoveIt Servo halts on a command older than this
 INSTRUCTION = Stream('/instruction', 'std_msgs/msg/String', LATCHED)
 EPISODE_METADATA = Stream('/episode/metadata', 'std_msgs/msg/String', LATCHED)  # JSON
 
+# The TaKSIE graph's own topics.
+COMMAND = Stream('/taksie/command', 'std_msgs/msg/String', LATCHED)  # the language command
+SUBGOAL = Stream('/taksie/subgoal', 'sensor_msgs/msg/Image', LATCHED)  # the subgoal in force
+SUBGOAL_REQUEST = Stream('/taksie/subgoal_request', 'std_msgs/msg/String', RELIABLE_10)  # JSON
+PROGRESS = Stream('/taksie/progress', 'std_msgs/msg/Float32', RELIABLE_10)  # similarity to it
+
 # Sim-only interfaces, all under /sim (JSON in std_msgs/String, see taksie_common.scene_state).
 SIM_RESET = Stream('/sim/reset', 'std_msgs/msg/String', RELIABLE_10)
 SIM_SCENE_STATE = Stream('/sim/scene_state', 'std_msgs/msg/String', LATCHED, 15.0)

@@ -1,0 +1,255 @@
+"""Episodes from bags: camera-aligned frames, poses, gripper and joint states, actions.
+
+ROS-free (bags through `taksie_common.bags`). A demonstration bag becomes an `Episode` at the
+training rate (15 Hz by default, the paper's: real demos are recorded at 30 Hz and downsampled):
+- frames at the camera's stamps, every other one for 30 -> 15 Hz (the frames nearest a grid);
+- end-effector pose, gripper width and joint positions sampled at each frame (latest at or
+  before it);
+- actions (T-1, 7): the TCP's position change (3, base frame, m) and rotation change (3, rotation
+  vector in the base frame, rad) to the next step, and the gripper command (+1 open, -1 close)
+  in force at the step, from the recorded width commands where the bag has them;
+- the instruction (from `/instruction`, or the metadata's `instruction`) and the metadata.
+Each bag is decoded once into an .npz cache (no pickles) keyed by its files, the topics and the rate.
+"""
+
+import hashlib
+import json
+from dataclasses import asdict, dataclass, field, fields
+from pathlib import Path
+
+import numpy as np
+
+from taksie_common import contract, convert, geometry
+from taksie_common.bags import BagError, open_bag
+
+CACHE = Path.home() / '.cache' / 'taksie' / 'episodes'
+OPEN_WIDTH = 0.04  # m: a width command above this opens the gripper
+CACHE_VERSION = 1
+
+
+class EpisodeError(ValueError):
+    """A bag that cannot become an episode; the message names the bag and what is missing."""
+
+
+@dataclass(frozen=True)
+class EpisodeTopics:
+    """Where each stream is in a bag; change any of them for bags with other topic names."""
+
+    image: str = contract.CAMERA_IMAGE.topic  # sensor_msgs/Image or CompressedImage
+    pose: str = contract.CURRENT_POSE.topic
+    gripper: str = contract.GRIPPER_JOINT_STATES.topic
+    joints: str = contract.JOINT_STATES.topic
+    gripper_command: str = contract.GRIPPER_WIDTH.topic  # optional
+    instruction: str = contract.INSTRUCTION.topic  # optional when the metadata has one
+    metadata: str = contract.EPISODE_METADATA.topic  # optional
+
+    @classmethod
+    def parse(cls, remaps: list) -> 'EpisodeTopics':
+        """From ['image=/rs/color/image_raw/compressed', ...]."""
+        names = {f.name for f in fields(cls)}
+        values = {}
+        for item in remaps:
+            key, sep, topic = item.partition('=')
+            if not sep or key not in names or not topic.startswith('/'):
+                raise ValueError(f'topic remap {item!r} must be KEY=/topic with KEY in {sorted(names)}')
+            values[key] = topic
+        return cls(**values)
+
+
+@dataclass
+class Episode:
+    name: str
+    frames: np.ndarray  # (T, H, W, 3) uint8
+    stamps: np.ndarray  # (T,) s
+    ee_pose: np.ndarray  # (T, 7) position, quaternion x y z w
+    gripper: np.ndarray  # (T,) width, m
+    joints: np.ndarray  # (T, J) rad (and finger positions, where the bag has them)
+    actions: np.ndarray  # (T-1, 7) dpos, drot, gripper +1 open / -1 close
+    instruction: str
+    metadata: dict = field(default_factory=dict)
+
+    def __len__(self) -> int:
+        return len(self.frames)
+
+    def save(self, path: Path) -> None:
+        arrays = {k: v for k, v in asdict(self).items() if isinstance(v, np.ndarray)}
+        text = json.dumps({'name': self.name, 'instruction': self.instruction,
+                           'metadata': self.metadata, 'version': CACHE_VERSION})
+        tmp = path.with_suffix(f'.{np.random.randint(1 << 30)}.tmp.npz')
+        np.savez(tmp, info=np.array(text), **arrays)
+        tmp.replace(path)
+
+    @classmethod
+    def load(cls, path: Path) -> 'Episode':
+        with np.load(path, allow_pickle=False) as z:
+            info = json.loads(str(z['info']))
+            if info.get('version') != CACHE_VERSION:
+                raise EpisodeError(f'{path}: cache version {info.get("version")} is stale')
+            return cls(name=info['name'], instruction=info['instruction'], metadata=info['metadata'],
+                       **{f.name: z[f.name] for f in fields(cls) if f.name in z.files})
+
+
+def actions_from(ee_pose: np.ndarray, gripper_cmd: np.ndarray) -> np.ndarray:
+    """(T-1, 7): pose change to the next step (base frame) and the step's gripper command (T-1,)."""
+    pos, quat = ee_pose[:, :3], ee_pose[:, 3:]
+    drot = np.array([geometry.rotation_between(quat[t], quat[t + 1]) for t in range(len(quat) - 1)])
+    drot = drot.reshape(-1, 3)
+    return np.concatenate([pos[1:] - pos[:-1], drot, gripper_cmd[:, None]], axis=1).astype(np.float32)
+
+
+def downsample_indices(stamps: np.ndarray, rate: float) -> np.ndarray:
+    """Indices of the frames nearest a `rate` grid from the first frame (each used once)."""
+    if len(stamps) == 0:
+        return np.zeros(0, dtype=int)
+    grid = np.arange(stamps[0], stamps[-1] + 0.5 / rate, 1.0 / rate)
+    idx = np.clip(np.searchsorted(stamps, grid), 0, len(stamps) - 1)
+    prev = np.clip(idx - 1, 0, len(stamps) - 1)
+    nearer = np.where(np.abs(stamps[prev] - grid) <= np.abs(stamps[idx] - grid), prev, idx)
+    return np.unique(nearer)
+
+
+def sample_at(times: np.ndarray, sample_times: np.ndarray, values: np.ndarray) -> np.ndarray:
+    """The latest value at or before each time (the first one before the stream starts)."""
+    idx = np.searchsorted(sample_times, times, side='right') - 1
+    return values[np.clip(idx, 0, len(values) - 1)]
+
+
+def _stamp(msg, bag_ns: int) -> float:
+    header = getattr(msg, 'header', None)
+    if header is not None and (header.stamp.sec or header.stamp.nanosec):
+        return convert.from_time(header.stamp)
+    return bag_ns * 1e-9
+
+
+def _image(msg, msgtype: str) -> np.ndarray:
+    if msgtype == 'sensor_msgs/msg/CompressedImage':
+        return convert.compressed_to_rgb(msg)
+    return convert.image_to_rgb(msg)
+
+
+def decode(bag: Path, topics: EpisodeTopics = EpisodeTopics(), *, rate: float = 15.0) -> Episode:
+    """Reads one bag into an Episode (no cache)."""
+    bag = Path(bag)
+    with open_bag(bag) as reader:
+        present = reader.topics
+        required = {'image': topics.image, 'pose': topics.pose, 'gripper': topics.gripper,
+                    'joints': topics.joints}
+        missing = [f'{k} ({t})' for k, t in required.items() if t not in present or not present[t].count]
+        if missing:
+            raise EpisodeError(f'bag {bag} lacks {", ".join(missing)}; it has {sorted(present)}')
+        streams = {key: ([], []) for key in ('image', 'pose', 'gripper', 'joints', 'gripper_command')}
+        by_topic = {getattr(topics, k): k for k in streams}
+        instruction, metadata = None, {}
+        wanted = [t for t in list(by_topic) + [topics.instruction, topics.metadata] if t in present]
+        for m in reader.messages(wanted):
+            msg = reader.deserialize(m.raw, m.msgtype)
+            if m.topic == topics.instruction:
+                instruction = msg.data
+                continue
+            if m.topic == topics.metadata:
+                data = json.loads(msg.data)
+                metadata = dict(metadata, **data) if isinstance(data, dict) else metadata
+                continue
+            key = by_topic[m.topic]
+            times, values = streams[key]
+            if key == 'image':
+                values.append(_image(msg, m.msgtype))
+                times.append(_stamp(msg, m.timestamp_ns))
+            elif key == 'pose':
+                pos, quat = convert.pose_to_arrays(msg)
+                values.append(np.concatenate([pos, quat]))
+                times.append(_stamp(msg, m.timestamp_ns))
+            elif key == 'gripper':
+                values.append(float(np.sum(msg.position)))
+                times.append(_stamp(msg, m.timestamp_ns))
+            elif key == 'joints':
+                values.append(np.asarray(msg.position, dtype=float))
+                times.append(_stamp(msg, m.timestamp_ns))
+            else:
+                values.append(float(msg.data))
+                times.append(m.timestamp_ns * 1e-9)
+    instruction = instruction or metadata.get('instruction')
+    if not instruction:
+        raise EpisodeError(f'bag {bag} has no instruction: neither {topics.instruction} nor an '
+                           f'"instruction" in {topics.metadata}')
+    t_img = np.asarray(streams['image'][0])
+    order = np.argsort(t_img, kind='stable')
+    t_img = t_img[order]
+    keep = order[downsample_indices(t_img, rate)]
+    frames = np.stack([streams['image'][1][i] for i in keep])
+    stamps = np.asarray(streams['image'][0])[keep]
+    if len(frames) < 2:
+        raise EpisodeError(f'bag {bag} holds {len(frames)} camera frame(s); an episode needs 2')
+
+    def at(key):
+        times, values = streams[key]
+        o = np.argsort(times, kind='stable')
+        return sample_at(stamps, np.asarray(times)[o], np.asarray(values)[o])
+
+    ee_pose, gripper, joints = at('pose'), at('gripper'), at('joints')
+    # The action of step t is what was commanded after frame t, up to frame t + 1.
+    if streams['gripper_command'][0]:
+        times, values = streams['gripper_command']
+        o = np.argsort(times, kind='stable')
+        width_cmd = sample_at(stamps[1:], np.asarray(times)[o], np.asarray(values)[o])
+    else:  # no commands recorded: opening where the gripper widens, closing where it narrows
+        step = gripper[1:] - gripper[:-1]
+        width_cmd = np.where(step > 1e-3, 1.0, np.where(step < -1e-3, 0.0, gripper[:-1]))
+    gripper_cmd = np.where(width_cmd > OPEN_WIDTH, 1.0, -1.0)
+    return Episode(name=bag.name, frames=frames, stamps=stamps, ee_pose=ee_pose.astype(np.float64),
+                   gripper=gripper.astype(np.float32), joints=joints.astype(np.float32),
+                   actions=actions_from(ee_pose, gripper_cmd), instruction=instruction,
+                   metadata=metadata)
+
+
+def _cache_key(bag: Path, topics: EpisodeTopics, rate: float) -> str:
+    h = hashlib.sha1(f'{CACHE_VERSION}|{bag.resolve()}|{asdict(topics)}|{rate}'.encode())
+    for f in sorted(bag.iterdir()):
+        if f.is_file():
+            st = f.stat()
+            h.update(f'{f.name}:{st.st_size}:{st.st_mtime_ns}'.encode())
+    return h.hexdigest()[:16]
+
+
+def load(bag: Path, topics: EpisodeTopics = EpisodeTopics(), *, rate: float = 15.0,
+         cache: Path | None = CACHE) -> Episode:
+    """An episode from the cache, decoding the bag the first time."""
+    bag = Path(bag)
+    if not bag.is_dir():
+        raise EpisodeError(f'bag {bag} does not exist or is not a rosbag2 directory')
+    if cache is None:
+        return decode(bag, topics, rate=rate)
+    path = Path(cache) / f'{bag.name}-{_cache_key(bag, topics, rate)}.npz'
+    if path.exists():
+        try:
+            return Episode.load(path)
+        except (EpisodeError, OSError, ValueError, KeyError):
+            path.unlink(missing_ok=True)  # a stale or broken cache entry is rebuilt
+    episode = decode(bag, topics, rate=rate)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    episode.save(path)
+    return episode
+
+
+def find_bags(root: Path) -> list:
+    """Every rosbag2 directory (one holding metadata.yaml) under root, sorted."""
+    root = Path(root)
+    if (root / 'metadata.yaml').exists():
+        return [root]
+    if not root.is_dir():
+        raise EpisodeError(f'{root} is not a folder of bags')
+    return sorted(p.parent for p in root.rglob('metadata.yaml'))
+
+
+def load_all(root: Path, topics: EpisodeTopics = EpisodeTopics(), *, rate: float = 15.0,
+             cache: Path | None = CACHE, skip_bad: bool = True, log=print) -> list:
+    """Episodes of every bag under root; a bag that cannot be read is reported and skipped."""
+    episodes = []
+    for bag in find_bags(root):
+        try:
+            episodes.append(load(bag, topics, rate=rate, cache=cache))
+        except (EpisodeError, BagError) as err:
+            if not skip_bad:
+                raise
+            log(f'skipping {bag}: {err}')
+    return episodes
