@@ -19,9 +19,7 @@ import shutil
 import time
 from pathlib import Path
 
-import rclpy
 from rcl_interfaces.msg import ParameterDescriptor
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import serialize_message
@@ -30,8 +28,8 @@ from std_srvs.srv import SetBool, Trigger
 
 from taksie_common import contract as c
 from taksie_common.bags import BagError, BagWriter
+from taksie_common.ros import message_class, spin
 
-from .msgtypes import message_class
 
 STORAGES = ('sqlite3', 'mcap')
 DEPTH = 200  # per-topic queue: a burst of this many messages waits for the writer, none is dropped
@@ -185,14 +183,4 @@ class RecorderNode(Node):
 
 
 def main(args=None) -> None:
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = RecorderNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    spin(RecorderNode, args)

@@ -18,14 +18,13 @@ executor until the replay is over.
 from __future__ import annotations
 
 import argparse
-import importlib
 import sys
 import threading
 import time
 
 import rclpy
 from builtin_interfaces.msg import Time
-from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, ParameterType
+from rcl_interfaces.msg import ParameterDescriptor, ParameterType
 from rclpy.duration import Duration
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
@@ -37,6 +36,7 @@ from taksie_common import contract
 from taksie_common.bags import BagError, open_bag
 from taksie_common.contract import Reliability
 from taksie_common.qos import profile
+from taksie_common.ros import UnknownMessageType, float_param, message_class, text_param
 
 from .replay_core import TopicPlan, play, plan_topics
 
@@ -46,14 +46,10 @@ class ReplayError(Exception):
 
 
 def _float(lo: float, hi: float, text: str) -> ParameterDescriptor:
-    return ParameterDescriptor(description=text, read_only=True, floating_point_range=[
-        FloatingPointRange(from_value=lo, to_value=hi)])
+    return float_param(lo, hi, text, read_only=True)
 
 
-def _read_only(text: str, **kw) -> ParameterDescriptor:
-    return ParameterDescriptor(description=text, read_only=True, **kw)
-
-
+_read_only = text_param
 _STRINGS = ParameterType.PARAMETER_STRING_ARRAY
 PARAMETERS = {
     'bag': ('', _read_only('rosbag2 directory (or .db3/.mcap file) to play')),
@@ -68,16 +64,6 @@ PARAMETERS = {
     'start_offset': (0.0, _float(0.0, 1e9, 'skip this many bag seconds from the start (s)')),
     'delay': (0.0, _float(0.0, 3600.0, 'wall seconds to wait before the first message (s)')),
 }
-
-
-def message_class(msgtype: str):
-    """'sensor_msgs/msg/Image' -> sensor_msgs.msg.Image; None when it cannot be imported."""
-    package, _, name = msgtype.rpartition('/')
-    package = package.replace('/', '.')
-    try:
-        return getattr(importlib.import_module(package), name)
-    except (ImportError, AttributeError, ValueError):
-        return None
 
 
 class ReplayNode(Node):
@@ -109,8 +95,9 @@ class ReplayNode(Node):
             raise
         self._pubs = {}
         for plan in plans:
-            cls = message_class(plan.msgtype)
-            if cls is None:
+            try:
+                cls = message_class(plan.msgtype)
+            except UnknownMessageType:
                 self.get_logger().warning(f'skipping {plan.bag_topic}: message type '
                                           f'{plan.msgtype} is not importable here')
                 continue

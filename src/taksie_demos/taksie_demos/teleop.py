@@ -6,16 +6,14 @@ Subscribes the device (`/teleop/twist` TwistStamped, `/teleop/enable` Bool dead-
 held. Remap the inputs to your driver's topics (e.g. `/teleop/twist:=/spacenav/twist_stamped`).
 """
 
-import rclpy
 from geometry_msgs.msg import TwistStamped
-from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from std_msgs.msg import Bool, Float64
 
 from taksie_common import contract as c
 from taksie_common import convert
 from taksie_common.qos import profile
+from taksie_common.ros import float_param, spin
 
 from .teleop_core import Teleop, TeleopConfig, TeleopError
 
@@ -24,9 +22,7 @@ TELEOP_ENABLE = '/teleop/enable'
 TELEOP_GRIPPER = '/teleop/gripper'
 
 
-def _float(lo: float, hi: float, text: str) -> ParameterDescriptor:
-    return ParameterDescriptor(description=text, floating_point_range=[
-        FloatingPointRange(from_value=lo, to_value=hi)])
+_float = float_param
 
 
 PARAMETERS = {
@@ -86,14 +82,4 @@ class TeleopNode(Node):
 
 
 def main(args=None) -> None:
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = TeleopNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    spin(TeleopNode, args)

@@ -8,12 +8,10 @@ import json
 import math
 import time
 
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped, TwistStamped
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.clock import Clock, ClockType
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import CameraInfo, Image, JointState
@@ -23,6 +21,7 @@ from std_srvs.srv import Trigger
 from taksie_common import contract as c
 from taksie_common import convert, fr3
 from taksie_common.qos import profile
+from taksie_common.ros import float_param, int_param, spin
 from taksie_common.scene_state import SceneState, SceneStateError
 from taksie_common.tasks import UnknownTaskError
 
@@ -34,13 +33,11 @@ WAKE_PERIOD = 1 / 60  # s of sim time between executor wake-ups (commands are re
 
 
 def _float(lo: float, hi: float, text: str) -> ParameterDescriptor:
-    return ParameterDescriptor(description=text, floating_point_range=[
-        FloatingPointRange(from_value=lo, to_value=hi)])
+    return float_param(lo, hi, text)
 
 
-def _int(lo: int, hi: int, text: str, read_only: bool = True) -> ParameterDescriptor:
-    return ParameterDescriptor(description=text, read_only=read_only,
-                               integer_range=[IntegerRange(from_value=lo, to_value=hi)])
+def _int(lo: int, hi: int, text: str) -> ParameterDescriptor:
+    return int_param(lo, hi, text, read_only=True)
 
 
 PARAMETERS = {
@@ -299,14 +296,4 @@ class SimBridgeNode(Node):
 
 
 def main(args=None) -> None:
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = SimBridgeNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    spin(SimBridgeNode, args)

@@ -1,0 +1,51 @@
+"""rclpy glue every node shares: parameter descriptors, message classes by name, the main loop."""
+
+import importlib
+
+import rclpy
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from rclpy.executors import ExternalShutdownException
+
+
+class UnknownMessageType(LookupError):
+    pass
+
+
+def float_param(lo: float, hi: float, text: str, *, read_only: bool = False) -> ParameterDescriptor:
+    return ParameterDescriptor(description=text, read_only=read_only, floating_point_range=[
+        FloatingPointRange(from_value=float(lo), to_value=float(hi))])
+
+
+def int_param(lo: int, hi: int, text: str, *, read_only: bool = False) -> ParameterDescriptor:
+    return ParameterDescriptor(description=text, read_only=read_only,
+                               integer_range=[IntegerRange(from_value=lo, to_value=hi)])
+
+
+def text_param(text: str, *, read_only: bool = True, **kw) -> ParameterDescriptor:
+    return ParameterDescriptor(description=text, read_only=read_only, **kw)
+
+
+def message_class(msgtype: str):
+    """'sensor_msgs/msg/Image' -> sensor_msgs.msg.Image (raises UnknownMessageType)."""
+    package, _, name = msgtype.rpartition('/')
+    try:
+        if not package.endswith('/msg') or not name:
+            raise ValueError(msgtype)
+        return getattr(importlib.import_module(package.replace('/', '.')), name)
+    except (ImportError, AttributeError, ValueError) as err:
+        raise UnknownMessageType(f'message type {msgtype!r} is not installed here') from err
+
+
+def spin(make_node, args=None) -> None:
+    """A node's main(): init, spin until Ctrl-C or shutdown, always destroy the node."""
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = make_node()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
