@@ -28,6 +28,7 @@ setup(
             'generate = taksie_demos.generate:main',
             'replay = taksie_demos.replay:main',
             'reindex = taksie_demos.reindex:main',
+            'bench = taksie_demos.bench:main',
         ],
     },
 )
