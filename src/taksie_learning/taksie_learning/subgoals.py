@@ -1,0 +1,186 @@
+"""Ground-truth subgoal selection from a demonstration's progress embeddings (numpy + LOWESS only).
+
+A demo has ``T`` frames, indices ``0 .. last = T - 1``; its embeddings are ``(T, D)``. Every
+selector returns the sorted subgoal frame indices, the final frame ``last`` always included as the
+last entry (``[0]`` for a one-frame demo).
+
+- :func:`select_released`: the TaKSIE release's rule (the default). From an anchor (first frame,
+  then each selected frame) take the L2 distance of every later frame to the anchor, smooth it
+  with LOWESS, min-max normalise it, and select the frame *after* the first local maximum
+  (``I[i-1] >= rise`` and ``I[i] <= fall`` with ``I[i] = d[i+1] - d[i]``, selected frame
+  ``anchor + i + 1``) that lies at least ``min_interval`` frames from the anchor and from the end.
+- :func:`select_paper`: the paper text's variant (an ablation): one pass over the distance of each
+  frame to the final frame, smoothed and normalised the same way; the frames at its local maxima
+  (``I[i-1] >= rise`` and ``I[i] <= fall``: frame ``i`` itself), greedily spaced ``min_interval``
+  apart and ``min_interval`` before the end.
+- :func:`select_fixed`: SuSIE's fixed interval ``k``.
+"""
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from statsmodels.nonparametric.smoothers_lowess import lowess
+
+#: ``distances_fn(anchor)`` -> float (last - anchor + 1,): distance of frames anchor..last to anchor.
+DistancesFn = Callable[[int], np.ndarray]
+
+
+@dataclass(frozen=True)
+class SelectionParams:
+    """The rule's knobs; defaults are the release's (paper appendix pair: rise 0.02, fall -0.02)."""
+
+    frac: float = 1 / 6
+    rise: float = 0.001
+    fall: float = -0.001
+    min_interval: int = 7
+
+    def __post_init__(self) -> None:
+        if not 0.0 < self.frac <= 1.0:
+            raise ValueError(f'frac: must be in (0, 1], got {self.frac}')
+        if self.min_interval < 1:
+            raise ValueError(f'min_interval: must be >= 1, got {self.min_interval}')
+        for name in ('rise', 'fall'):
+            if not np.isfinite(getattr(self, name)):
+                raise ValueError(f'{name}: must be finite, got {getattr(self, name)}')
+
+
+def smooth(d: np.ndarray, frac: float) -> np.ndarray:
+    """LOWESS of d (n,) over its index (statsmodels defaults it=3, delta=0) -> (n,)."""
+    d = np.asarray(d, np.float64)
+    if len(d) < 3:
+        return d.copy()
+    return lowess(d, np.arange(len(d), dtype=np.float64), frac=frac, it=3, delta=0.0,
+                  return_sorted=False)
+
+
+def minmax(d: np.ndarray) -> np.ndarray:
+    """(d - min) / (max - min); a constant curve maps to NaN, as the release's division by zero
+    does, so that no comparison on it selects anything."""
+    lo, hi = float(np.min(d)), float(np.max(d))
+    if hi - lo <= 0.0:
+        return np.full_like(d, np.nan, dtype=np.float64)
+    return (d - lo) / (hi - lo)
+
+
+def normalised_slopes(d: np.ndarray, frac: float) -> np.ndarray:
+    """I (n - 1,): forward differences of the smoothed, min-max normalised curve d (n,)."""
+    return np.diff(minmax(smooth(d, frac)))
+
+
+def first_turn(slopes: np.ndarray, *, rise: float, fall: float, lo: int, hi: int) -> int | None:
+    """First i in [max(lo, 1), hi] with slopes[i-1] >= rise and slopes[i] <= fall, else None."""
+    for i in range(max(lo, 1), min(hi, len(slopes) - 1) + 1):
+        if slopes[i - 1] >= rise and slopes[i] <= fall:
+            return i
+    return None
+
+
+def _distances_fn(source: np.ndarray | DistancesFn, total: int | None) -> tuple[DistancesFn, int]:
+    if callable(source):
+        if total is None:
+            raise ValueError('T: pass the demo length when giving a distances function')
+        return source, int(total)
+    emb = np.asarray(source, np.float64)
+    if emb.ndim != 2:
+        raise ValueError(f'embeddings must be (T, D), got shape {emb.shape}')
+    if total is not None and total != len(emb):
+        raise ValueError(f'T={total} disagrees with {len(emb)} embeddings')
+    return (lambda anchor: np.linalg.norm(emb[anchor:] - emb[anchor], axis=1)), len(emb)
+
+
+def select_released(source: np.ndarray | DistancesFn, *, T: int | None = None,
+                    frac: float = 1 / 6, rise: float = 0.001, fall: float = -0.001,
+                    min_interval: int = 7) -> list[int]:
+    """The release's rule (see the module doc). ``source``: embeddings (T, D), or
+    ``distances_fn(anchor) -> (T - anchor,)`` with ``T`` given.
+
+    Terminates for every T >= 1: each selected frame is at least ``min_interval`` past its
+    anchor and ``min_interval`` before the end, and demos too short for that window (fewer than
+    ``2 * min_interval + 1`` frames after the anchor) go straight to the final frame.
+    """
+    params = SelectionParams(frac, rise, fall, min_interval)
+    dist, total = _distances_fn(source, T)
+    if total < 1:
+        raise ValueError(f'T: a demo needs at least one frame, got {total}')
+    last, anchor, keys = total - 1, 0, []
+    while True:
+        span = last - anchor
+        # window on i: min_interval <= i + 1 <= span - min_interval
+        lo, hi = params.min_interval - 1, span - params.min_interval - 1
+        i = None
+        if span > 0 and hi >= max(lo, 1):
+            d = np.asarray(dist(anchor), np.float64)
+            if d.shape != (span + 1,):
+                raise ValueError(f'distances_fn({anchor}) gave shape {d.shape}, expected ({span + 1},)')
+            i = first_turn(normalised_slopes(d, params.frac), rise=params.rise, fall=params.fall,
+                           lo=lo, hi=hi)
+        if i is None:
+            keys.append(last)
+            return keys
+        anchor += i + 1
+        keys.append(anchor)
+
+
+def select_paper(embeddings: np.ndarray, *, frac: float = 1 / 6, rise: float = 0.001,
+                 fall: float = -0.001, min_interval: int = 7) -> list[int]:
+    """The paper text's variant (see the module doc). embeddings: (T, D)."""
+    params = SelectionParams(frac, rise, fall, min_interval)
+    emb = np.asarray(embeddings, np.float64)
+    if emb.ndim != 2 or len(emb) < 1:
+        raise ValueError(f'embeddings must be (T, D) with T >= 1, got shape {emb.shape}')
+    last = len(emb) - 1
+    keys: list[int] = []
+    if last >= 2:
+        slopes = normalised_slopes(np.linalg.norm(emb - emb[-1], axis=1), params.frac)
+        prev = 0
+        for i in range(1, last):
+            if (i - prev >= params.min_interval and last - i >= params.min_interval
+                    and slopes[i - 1] >= params.rise and slopes[i] <= params.fall):
+                keys.append(i)
+                prev = i
+    return keys + [last]
+
+
+def select_fixed(T: int, k: int = 20) -> list[int]:
+    """SuSIE's fixed interval as subgoal frames: k, 2k, ... below the last frame, then the last.
+
+    (For training pairs SuSIE's goal of frame i is :func:`fixed_goal` ``(i, T, k)``.)
+    """
+    if T < 1:
+        raise ValueError(f'T: a demo needs at least one frame, got {T}')
+    if k < 1:
+        raise ValueError(f'k: must be >= 1, got {k}')
+    return list(range(k, T - 1, k)) + [T - 1]
+
+
+def fixed_goal(i: int, T: int, k: int = 20) -> int:
+    """SuSIE's goal frame for frame i: min(i + k, T - 1)."""
+    if not 0 <= i < T:
+        raise ValueError(f'i: {i} is outside a demo of {T} frames')
+    return min(i + k, T - 1)
+
+
+@dataclass(frozen=True)
+class SelectionStats:
+    """Over demos: subgoals per demo (final included) and the intervals between consecutive
+    subgoals, the first measured from frame 0 (zero-length intervals of one-frame demos skipped)."""
+
+    demos: int
+    mean_subgoals: float
+    mean_interval: float
+    min_interval: int
+    max_interval: int
+
+
+def stats(selections: Sequence[Sequence[int]]) -> SelectionStats:
+    """Summary of per-demo subgoal index lists (e.g. CALVIN paper: 2.74 subgoals, interval 16.4)."""
+    if not selections:
+        raise ValueError('selections: need at least one demo')
+    intervals = np.concatenate([np.diff(np.concatenate([[0], np.asarray(s, int)])) for s in selections])
+    intervals = intervals[intervals > 0]
+    if not len(intervals):
+        return SelectionStats(len(selections), float(np.mean([len(s) for s in selections])), 0.0, 0, 0)
+    return SelectionStats(len(selections), float(np.mean([len(s) for s in selections])),
+                          float(intervals.mean()), int(intervals.min()), int(intervals.max()))
