@@ -21,6 +21,7 @@ setup(
         'console_scripts': [
             'train_representation = taksie_learning.train_representation:main',
             'select_subgoals = taksie_learning.select_subgoals:main',
+            'representation_quality = taksie_learning.representation_quality:main',
         ],
     },
 )

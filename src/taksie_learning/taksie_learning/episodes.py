@@ -253,3 +253,38 @@ def load_all(root: Path, topics: EpisodeTopics = EpisodeTopics(), *, rate: float
                 raise
             log(f'skipping {bag}: {err}')
     return episodes
+
+
+def split(episodes: list, val_fraction: float = 0.1) -> tuple:
+    """(train, held out) by a hash of each episode's name: stable across runs and machines, and
+    an episode never changes sides when others are added."""
+    if not 0.0 <= val_fraction < 1.0:
+        raise ValueError(f'val_fraction = {val_fraction} must lie in [0, 1)')
+    held = [e for e in episodes
+            if int(hashlib.sha1(e.name.encode()).hexdigest()[:8], 16) / 16**8 < val_fraction]
+    if val_fraction > 0 and not held and len(episodes) > 1:
+        held = [max(episodes, key=lambda e: hashlib.sha1(e.name.encode()).hexdigest())]
+    names = {e.name for e in held}
+    return [e for e in episodes if e.name not in names], held
+
+
+def add_arguments(parser) -> None:
+    """The options every command that reads demonstrations shares."""
+    parser.add_argument('--bags', type=Path, default=Path('bags'),
+                        help='a bag, or a folder searched for bags (default: bags)')
+    parser.add_argument('--topic', action='append', default=[], metavar='KEY=/TOPIC',
+                        help='where a stream is in the bags, e.g. image=/rs/color/image_raw/compressed '
+                             f'(keys: {", ".join(f.name for f in fields(EpisodeTopics))})')
+    parser.add_argument('--rate', type=float, default=15.0, help='episode rate (Hz)')
+    parser.add_argument('--val-fraction', type=float, default=0.1,
+                        help='share of the episodes held out (by a hash of their names)')
+    parser.add_argument('--no-cache', action='store_true', help='decode the bags without the cache')
+
+
+def from_arguments(args, *, log=print) -> tuple:
+    """(train, held out) episodes as the shared options ask; raises EpisodeError when none load."""
+    eps = load_all(args.bags, EpisodeTopics.parse(args.topic), rate=args.rate,
+                   cache=None if args.no_cache else CACHE, log=log)
+    if not eps:
+        raise EpisodeError(f'no readable demonstration bags under {args.bags}')
+    return split(eps, args.val_fraction)

@@ -409,3 +409,22 @@ def load_encoder(directory: str | os.PathLike[str]) -> TorchEncoder:
     """Read a checkpoint directory written by :func:`save_encoder` or the tcn trainer."""
     config, net = checkpoint.load(directory, EncoderConfig, build_net)
     return TorchEncoder(config, net)
+
+
+def add_arguments(parser) -> None:
+    """--encoder DIR (a trained checkpoint) or --kind with --weights (published R3M / LIV)."""
+    parser.add_argument('--encoder', type=Path, default=None,
+                        help='a trained encoder checkpoint (config.json + model.safetensors)')
+    parser.add_argument('--kind', choices=KINDS, default=None,
+                        help='instead of --encoder: pixels, or r3m / liv with --weights')
+    parser.add_argument('--weights', type=Path, default=None, help='published R3M or LIV .pt file')
+    parser.add_argument('--arch', default='resnet18', help='R3M ResNet (resnet18/34/50)')
+
+
+def from_arguments(args) -> TorchEncoder:
+    if args.encoder is not None:
+        return load_encoder(args.encoder)
+    if args.kind is None:
+        raise ValueError('give --encoder DIR, or --kind pixels, or --kind r3m|liv --weights FILE')
+    return build_encoder(EncoderConfig(kind=args.kind, arch=args.arch,
+                                       weights=None if args.weights is None else str(args.weights)))

@@ -43,7 +43,7 @@ import torch
 import torch.nn.functional as F
 from tqdm import tqdm
 
-from taksie_learning import checkpoint
+from taksie_learning import checkpoint, episodes
 from taksie_learning.checkpoint import CheckpointError
 from taksie_learning.representation import EncoderConfig, EncoderNet, build_net, frames_to_input
 
@@ -274,27 +274,14 @@ def train(episodes: Sequence[np.ndarray], config: TCNTrainConfig, out_dir: str |
                         history=list(state['history']))
 
 
-def load_npz_episodes(directory: str | os.PathLike[str], key: str = 'frames') -> list[np.ndarray]:
-    """Every ``*.npz`` in ``directory`` (sorted by name), array ``key`` uint8 (T, H, W, 3) each."""
-    paths = sorted(Path(directory).glob('*.npz'))
-    if not paths:
-        raise FileNotFoundError(f'no .npz files in {directory}')
-    out = []
-    for p in paths:
-        with np.load(p, allow_pickle=False) as data:
-            if key not in data:
-                raise KeyError(f'{p}: no array {key!r} (has {sorted(data.files)})')
-            out.append(np.asarray(data[key]))
-    return out
-
-
 def main(argv: Sequence[str] | None = None) -> int:
-    """CLI: ``train_representation --npz-dir DIR --out DIR [--steps N --batch B ...]``."""
-    ap = argparse.ArgumentParser(description='Train the in-domain time-contrastive encoder (tcn).')
-    ap.add_argument('--npz-dir', required=True,
-                    help='episodes: one .npz a demo, array "frames" uint8 (T, H, W, 3)')
-    ap.add_argument('--out', required=True, help='checkpoint directory (resumed when it holds one)')
-    ap.add_argument('--steps', type=int, default=10000)
+    """CLI: ``train_representation --bags bags --out DIR [--steps N --batch B ...]``."""
+    ap = argparse.ArgumentParser(description='Train the in-domain time-contrastive encoder (tcn) '
+                                             'on the demonstrations; resumes when --out holds a run.')
+    episodes.add_arguments(ap)
+    ap.add_argument('--out', type=Path, default=Path('checkpoints/representation'),
+                    help='checkpoint directory (resumed when it holds one)')
+    ap.add_argument('--steps', type=int, default=3000)
     ap.add_argument('--batch', type=int, default=32)
     ap.add_argument('--seed', type=int, default=0)
     ap.add_argument('--input-size', type=int, default=64)
@@ -303,9 +290,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument('--lr', type=float, default=3e-4)
     ap.add_argument('--no-progress', action='store_true')
     args = ap.parse_args(argv)
+    try:
+        train_eps, held = episodes.from_arguments(args, log=lambda m: print(m, file=sys.stderr))
+    except (episodes.EpisodeError, ValueError) as err:
+        ap.exit(1, f'train_representation: error: {err}\n')
+    print(f'{len(train_eps)} training episodes, {len(held)} held out', file=sys.stderr)
     config = TCNTrainConfig(encoder=EncoderConfig(kind='tcn', input_size=args.input_size,
                                                   dim=args.dim, width=args.width), lr=args.lr)
-    metrics = train(load_npz_episodes(args.npz_dir), config, args.out, steps=args.steps,
+    metrics = train([e.frames for e in train_eps], config, args.out, steps=args.steps,
                     batch=args.batch, seed=args.seed, progress=not args.no_progress)
     summary = {k: v for k, v in dataclasses.asdict(metrics).items() if k != 'history'}
     print(json.dumps(summary), file=sys.stdout)

@@ -2,6 +2,12 @@
 import numpy as np
 import pytest
 import torch
+from rclpy.serialization import serialize_message
+from std_msgs.msg import Float64, String
+
+from taksie_common import convert
+from taksie_common.bags import BagWriter
+from taksie_learning.episodes import EpisodeTopics
 
 torch.set_num_threads(1)
 
@@ -29,3 +35,42 @@ def moving_square():
 def square_episodes() -> list[np.ndarray]:
     """Six demos of 24..39 frames."""
     return [_moving_square(24 + 3 * i, seed=i) for i in range(6)]
+
+
+def write_demo_bag(path, frames: np.ndarray, *, topics=EpisodeTopics(), encoding='rgb8',
+                   instruction='open the drawer', skip=(), storage='sqlite3'):
+    """A demonstration bag as the recorder writes it: frames at 30 Hz (stamped from t = 1 s,
+    received 2 ms later), poses at 60 Hz moving 0.01 m a frame along x, gripper closing at frame
+    20 (commanded at frame 18), joint states, the instruction."""
+    streams = {'image': 'sensor_msgs/msg/Image', 'pose': 'geometry_msgs/msg/PoseStamped',
+               'gripper': 'sensor_msgs/msg/JointState', 'joints': 'sensor_msgs/msg/JointState',
+               'gripper_command': 'std_msgs/msg/Float64', 'instruction': 'std_msgs/msg/String'}
+    with BagWriter(path, storage=storage) as bag:
+        for key, msgtype in streams.items():
+            if key not in skip and (key != 'instruction' or instruction):
+                bag.add_topic(getattr(topics, key), msgtype)
+        if instruction:
+            bag.write(topics.instruction, 0, serialize_message(String(data=instruction)))
+        for i, f in enumerate(frames):
+            t = 1.0 + i / 30
+            ns = int(t * 1e9) + 2_000_000
+            img = convert.rgb_to_image(f, t, 'cam')
+            if encoding == 'bgr8':
+                img.encoding = 'bgr8'
+                img.data = f[:, :, ::-1].tobytes()
+            if 'image' not in skip:
+                bag.write(topics.image, ns, serialize_message(img))
+            for k in range(2 * ('pose' not in skip)):
+                tp = t + k / 60
+                bag.write(topics.pose, int(tp * 1e9), serialize_message(
+                    convert.pose_stamped([0.3 + 0.3 * (tp - 1.0), 0, 0.4], [1, 0, 0, 0], tp, 'base')))
+            width = 0.08 if i < 20 else 0.02
+            bag.write(topics.gripper, ns, serialize_message(convert.joint_state(
+                ['f1', 'f2'], [width / 2] * 2, [0, 0], [0, 0], t)))
+            if 'joints' not in skip:
+                bag.write(topics.joints, ns, serialize_message(convert.joint_state(
+                    [f'fr3_joint{j}' for j in range(1, 8)], [0.1 * i] * 7, [0] * 7, [0] * 7, t)))
+            if i in (0, 18):
+                bag.write(topics.gripper_command, ns,
+                          serialize_message(Float64(data=0.08 if i == 0 else 0.0)))
+    return path

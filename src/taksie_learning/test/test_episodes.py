@@ -2,12 +2,7 @@
 
 import numpy as np
 import pytest
-from rclpy.serialization import serialize_message
-from std_msgs.msg import Float64, String
-
-from taksie_common import contract as c
-from taksie_common import convert
-from taksie_common.bags import BagWriter
+from conftest import write_demo_bag
 from taksie_learning import episodes
 from taksie_learning.episodes import EpisodeError, EpisodeTopics
 
@@ -21,39 +16,8 @@ def frame(i: int) -> np.ndarray:
     return f
 
 
-def write_bag(path, *, topics=EpisodeTopics(), encoding='rgb8', instruction=True, skip=(),
-              storage='sqlite3'):
-    with BagWriter(path, storage=storage) as bag:
-        streams = {'image': 'sensor_msgs/msg/Image', 'pose': 'geometry_msgs/msg/PoseStamped',
-                   'gripper': 'sensor_msgs/msg/JointState', 'joints': 'sensor_msgs/msg/JointState',
-                   'gripper_command': 'std_msgs/msg/Float64', 'instruction': 'std_msgs/msg/String'}
-        for key, msgtype in streams.items():
-            if key not in skip and (key != 'instruction' or instruction):
-                bag.add_topic(getattr(topics, key), msgtype)
-        if instruction:
-            bag.write(topics.instruction, 0, serialize_message(String(data='open the drawer')))
-        for i in range(N):
-            t = 1.0 + i / 30
-            ns = int(t * 1e9) + 2_000_000  # received 2 ms after the stamp
-            img = convert.rgb_to_image(frame(i), t, 'cam')
-            if encoding == 'bgr8':
-                img.encoding = 'bgr8'
-                img.data = frame(i)[:, :, ::-1].tobytes()
-            if 'image' not in skip:
-                bag.write(topics.image, ns, serialize_message(img))
-            for k in range(2 * ('pose' not in skip)):  # poses at 60 Hz, 0.01 m per frame along x
-                tp = t + k / 60
-                bag.write(topics.pose, int(tp * 1e9), serialize_message(
-                    convert.pose_stamped([0.3 + 0.3 * (tp - 1.0), 0, 0.4], [1, 0, 0, 0], tp, 'base')))
-            width = 0.08 if i < 20 else 0.02
-            bag.write(topics.gripper, ns, serialize_message(convert.joint_state(
-                ['f1', 'f2'], [width / 2] * 2, [0, 0], [0, 0], t)))
-            if 'joints' not in skip:
-                bag.write(topics.joints, ns, serialize_message(convert.joint_state(
-                    [f'fr3_joint{j}' for j in range(1, 8)], [0.1 * i] * 7, [0] * 7, [0] * 7, t)))
-            if i in (0, 18):
-                bag.write(topics.gripper_command, ns, serialize_message(Float64(data=0.08 if i == 0 else 0.0)))
-    return path
+def write_bag(path, **kw):
+    return write_demo_bag(path, np.stack([frame(i) for i in range(N)]), **kw)
 
 
 @pytest.mark.parametrize('storage', ['sqlite3', 'mcap'])

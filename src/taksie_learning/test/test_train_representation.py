@@ -2,6 +2,7 @@ import json
 
 import numpy as np
 import pytest
+from conftest import write_demo_bag
 import torch
 from safetensors.torch import load_file
 
@@ -112,15 +113,21 @@ def test_bad_episodes_are_rejected(tmp_path, moving_square):
                  batch=4, seed=0, progress=False)
 
 
-def test_cli_trains_from_npz(tmp_path, moving_square, capsys):
-    data = tmp_path / 'npz'
-    data.mkdir()
-    for i in range(3):
-        np.savez(data / f'episode_{i:03d}.npz', frames=moving_square(12, i, size=40))
+def test_cli_trains_from_bags(tmp_path, moving_square, capsys):
+    for i in range(4):
+        write_demo_bag(tmp_path / 'bags' / f'demo_{i}', moving_square(24, i, size=40))
     out = tmp_path / 'ckpt'
-    assert tr.main(['--npz-dir', str(data), '--out', str(out), '--steps', '2', '--batch', '4',
-                    '--input-size', '32', '--width', '8', '--dim', '16', '--no-progress']) == 0
+    assert tr.main(['--bags', str(tmp_path / 'bags'), '--out', str(out), '--steps', '2',
+                    '--batch', '4', '--input-size', '32', '--width', '8', '--dim', '16',
+                    '--no-progress', '--no-cache', '--val-fraction', '0.25']) == 0
     summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert summary['step'] == 2
     enc = load_encoder(out)
     assert enc.dim == 16 and enc.embed(moving_square(3, 0, size=40)).shape == (3, 16)
+
+
+def test_cli_without_bags_fails_with_a_message(tmp_path, capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        tr.main(['--bags', str(tmp_path / 'nothing'), '--out', str(tmp_path / 'o'), '--no-progress'])
+    assert exit_info.value.code == 1
+    assert 'nothing' in capsys.readouterr().err
