@@ -1,0 +1,1 @@
+"""TaKSIE's progress evaluator."""
