@@ -26,6 +26,7 @@ from taksie_common import tasks
 from .operator_node import CONTROL_RATE, episode_seed
 
 DOMAIN_BASE = 60  # ROS_DOMAIN_ID of worker 0; each worker gets its own domain
+VR_DEVICE = {'linear_scale': 1.0, 'angular_scale': 1.0, 'deadband': 0.0}  # teleop parameters
 
 
 def jobs_for(task_names: list, per_task: int, base_seed: int) -> list:
@@ -50,7 +51,9 @@ def run_worker(jobs: list, out: Path, storage: str, size: int, results: Path) ->
     bridge = SimBridgeNode(parameter_overrides=[
         Parameter('real_time_factor', value=0.0), Parameter('camera_width', value=size),
         Parameter('camera_height', value=size)])
-    teleop = TeleopNode(parameter_overrides=[sim_time])
+    # The scripted operator's "device" speaks m/s and rad/s, as a VR controller does.
+    teleop = TeleopNode(parameter_overrides=[sim_time] + [
+        Parameter(k, value=v) for k, v in VR_DEVICE.items()])
     recorder = RecorderNode(parameter_overrides=[
         sim_time, Parameter('out_dir', value=str(out)), Parameter('storage', value=storage)])
     client = DemoClient(parameter_overrides=[sim_time])
@@ -79,19 +82,19 @@ def run_worker(jobs: list, out: Path, storage: str, size: int, results: Path) ->
 
 
 def statistics(kept: list, discarded: list) -> str:
-    steps = np.array([r['steps'] for r in kept]) if kept else np.zeros(1)
+    steps = np.array([r['length'] for r in kept]) if kept else np.zeros(1)
     speeds = np.array([r['operator_speed'] for r in kept]) if kept else np.zeros(1)
     lines = [f'{len(kept)} demos kept, {len(discarded)} discarded; '
-             f'length {steps.min()}..{steps.max()} steps at {CONTROL_RATE:.0f} Hz '
+             f'bag length {steps.min()}..{steps.max()} steps at {CONTROL_RATE:.0f} Hz '
              f'(mean {steps.mean():.1f}, median {np.median(steps):.0f}); '
              f'operator speed {speeds.min():.2f}..{speeds.max():.2f}x (median {np.median(speeds):.2f})',
-             '', '| task | kept | discarded | steps min | mean | max | speed min | max |',
+             '', '| task | kept | discarded | length min | mean | max | speed min | max |',
              '|---|---|---|---|---|---|---|---|']
     for name in sorted({r['task'] for r in kept + discarded}):
         k = [r for r in kept if r['task'] == name]
         d = sum(1 for r in discarded if r['task'] == name)
         if k:
-            s = [r['steps'] for r in k]
+            s = [r['length'] for r in k]
             v = [r['operator_speed'] for r in k]
             lines.append(f'| {name} | {len(k)} | {d} | {min(s)} | {np.mean(s):.1f} | {max(s)} | '
                          f'{min(v):.2f} | {max(v):.2f} |')

@@ -131,6 +131,7 @@ def run_episode(driver: Driver, task: str, seed: int) -> dict:
     cl.pub_metadata.publish(String(data=json.dumps(metadata)))
     operator = Operator(task, start, rng, style)
     recording = False
+    t_start = None
     steps = 0
     next_step = cl.now()
     try:
@@ -147,6 +148,7 @@ def run_episode(driver: Driver, task: str, seed: int) -> dict:
                 if not result.success:
                     raise RuntimeError(f'recorder refused to start: {result.message}')
                 recording = True
+                t_start = cl.now()
             cmd = operator.update(cl.tcp[0], cl.tcp[1], cl.gripper_width, now)
             cl.pub_enable.publish(Bool(data=bool(cmd.enable)))
             cl.pub_gripper.publish(Float64(data=float(cmd.gripper)))
@@ -160,7 +162,8 @@ def run_episode(driver: Driver, task: str, seed: int) -> dict:
     driver.sim_sleep(SETTLE)
     success = bool(recording and cl.success and cl.success['task'] == task and cl.success['success'])
     stop = driver.call(cl.stop_recording, SetBool.Request(data=success), 'recorder stop') if recording else None
-    return dict(metadata, success=success, steps=steps,
+    length = round((cl.now() - t_start) * CONTROL_RATE) if recording else 0
+    return dict(metadata, success=success, steps=steps, length=length,
                 bag=stop.message if stop is not None and success else None,
                 reason=None if success else ('step budget' if steps >= STEP_BUDGET else 'detector'))
 
