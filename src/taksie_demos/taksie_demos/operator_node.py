@@ -34,6 +34,7 @@ from .teleop import TELEOP_ENABLE, TELEOP_GRIPPER, TELEOP_TWIST
 
 CONTROL_RATE = 15.0  # Hz: the operator's hand updates the device this often
 SETTLE = 0.5  # s of sim time after the operator lets go, before success is read
+SETTLE_START = 0.2  # s of sim time after the scene is set, before the demonstration starts
 STEP_BUDGET = 400  # control steps a demonstration may take (CALVIN allows 360 per task)
 
 
@@ -124,6 +125,7 @@ def run_episode(driver: Driver, task: str, seed: int) -> dict:
     if start is None:
         return {'task': task, 'seed': seed, 'success': False, 'reason': 'cannot arrange the scene'}
     driver.reset({'state': start.to_dict()})
+    driver.sim_sleep(SETTLE_START)  # blocks are set down 2 mm high; stacks need their contacts
     instruction = tasks.get(task).instruction
     metadata = {'task': task, 'seed': int(seed), 'instruction': instruction,
                 'operator_speed': round(style.speed, 3), 'source': 'scripted'}

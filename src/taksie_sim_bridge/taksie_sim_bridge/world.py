@@ -51,7 +51,8 @@ class World:
         p = self._pb
         p.setGravity(0, 0, -9.81)
         p.setTimeStep(self.dt)
-        p.setPhysicsEngineParameter(numSolverIterations=SOLVER_ITERATIONS)
+        p.setPhysicsEngineParameter(numSolverIterations=SOLVER_ITERATIONS,
+                                    deterministicOverlappingPairs=1)
         self.robot = p.loadURDF(str(assets.fr3_urdf()), useFixedBase=True,
                                 flags=pb.URDF_USE_SELF_COLLISION
                                 | pb.URDF_USE_SELF_COLLISION_EXCLUDE_PARENT)
@@ -74,6 +75,9 @@ class World:
         self.lightbulb = 0
         self._button_was_pressed = False
         self.time = 0.0
+        # Resetting bodies one at a time keeps PyBullet's contact and solver caches from before,
+        # so that an episode would depend on the ones run earlier: set_state starts from here.
+        self._snapshot = p.saveState()
 
     # --- set-up -------------------------------------------------------------------------------
 
@@ -145,6 +149,18 @@ class World:
     def set_state(self, state: SceneState) -> None:
         """Puts the scene (and the arm, where the state gives it) exactly into `state`."""
         p = self._pb
+        arm, fingers = self.arm_q(), self.finger_q()
+        others = {n: p.getBasePositionAndOrientation(b) for n, b in self.blocks.items()
+                  if n not in state.blocks}
+        p.restoreState(self._snapshot)  # no contact or solver history from earlier episodes
+        if state.arm is None:
+            for j, q in zip(self.arm_joints, arm):
+                p.resetJointState(self.robot, j, q, 0.0)
+        if state.gripper is None:
+            for j, q in zip(self.finger_joints, fingers):
+                p.resetJointState(self.robot, j, q, 0.0)
+        for n, (pos, quat) in others.items():
+            p.resetBasePositionAndOrientation(self.blocks[n], pos, quat)
         for link, value in (('drawer', state.drawer), ('door', state.slider),
                             ('switch', state.switch), ('button', 0.0)):
             p.resetJointState(self.desk, self.desk_joint[link], value, 0.0)

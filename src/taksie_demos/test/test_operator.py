@@ -1,0 +1,205 @@
+"""The scripted teleoperator (`operator.py`, `skills.py`), driven against the real PyBullet sim.
+
+A driver plays the ROS node's part without ROS: every control step (16 physics ticks, 15 Hz) it
+hands the operator the bridge's TCP pose and gripper width, applies the twist (only while the
+dead-man is held: otherwise it sends nothing and the bridge halts on its own) and the gripper
+width, sets the task when the operator's phase becomes 'demo', and judges the demonstration by
+the task's detector once it is done.
+"""
+
+import math
+
+import numpy as np
+import pytest
+
+from taksie_common import geometry
+from taksie_common.tasks import TASKS
+from taksie_demos import skills
+from taksie_demos.operator import (CONTROL_RATE, MAX_SPEED, MAX_TURN, PRELUDE_TASKS, Command,
+                                   Operator, Style, arrange)
+from taksie_sim_bridge.core import Bridge, Mode
+
+TICKS = 16  # physics ticks per control step (240 Hz / 15 Hz)
+SETTLE_TICKS = 48  # 0.2 s after a reset: the arranged blocks come to rest
+AFTER_TICKS = 120  # 0.5 s after the demonstration, before the detector is read
+MAX_STEPS = 500
+SEEDS = (100, 101, 102)  # tried in turn until one succeeds
+
+
+@pytest.fixture(scope='module')
+def bridge():
+    b = Bridge(seed=0)
+    yield b
+    b.close()
+
+
+def start_scene(bridge, task: str, seed: int):
+    """(rng, style, start scene) of demonstration `seed`, as the demo generator draws them."""
+    rng = np.random.default_rng(seed)
+    style = Style.sample(rng)
+    start = arrange(task, bridge.reset(seed=seed), rng)
+    assert start is not None, f'{task}: seed {seed} cannot be arranged'
+    return rng, style, start
+
+
+def demo(bridge, task: str, seed: int, gripper: float | None = None) -> dict:
+    """One demonstration through the bridge; `gripper` overrides the operator's gripper command."""
+    rng, style, start = start_scene(bridge, task, seed)
+    bridge.reset(state=start)
+    for _ in range(SETTLE_TICKS):
+        bridge.step()
+    op = Operator(task, start, rng, style)
+    commands, path = [], []
+    started = False
+    for _ in range(MAX_STEPS):
+        if op.phase == 'demo' and not started:
+            bridge.set_task(task)
+            started = True
+        pos, quat = bridge.tcp_pose()
+        cmd = op.update(pos, quat, bridge.world.gripper_width(), bridge.time)
+        commands.append(cmd)
+        path.append(pos)
+        if cmd.done or bridge.mode is Mode.REFLEX:
+            break
+        if cmd.enable:
+            bridge.command_twist(cmd.linear, cmd.angular, 'base', bridge.time)
+        bridge.command_gripper(cmd.gripper if gripper is None else gripper)
+        for _ in range(TICKS):
+            bridge.step()
+    for _ in range(AFTER_TICKS):
+        bridge.step()
+    _, detected = bridge.task_success()
+    reflex = bridge.mode is Mode.REFLEX
+    return {'success': bool(started and detected and not reflex and commands[-1].done),
+            'detected': detected, 'reflex': list(bridge.errors) if reflex else None,
+            'steps': op.demo_steps, 'commands': commands, 'path': np.array(path), 'style': style}
+
+
+# --- every task, by its detector -------------------------------------------------------------------
+
+@pytest.mark.parametrize('task', sorted(TASKS))
+def test_a_demonstration_of_every_task_succeeds(bridge, task):
+    tried = []
+    for seed in SEEDS:
+        result = demo(bridge, task, seed)
+        tried.append((seed, result['reflex'] or ('ok' if result['success'] else 'detector false')))
+        if result['success']:
+            break
+    assert result['success'], f'{task}: no demonstration succeeded: {tried}'
+    assert 5 <= result['steps'] <= 300, result['steps']
+    for cmd in result['commands']:
+        assert np.linalg.norm(cmd.linear) <= MAX_SPEED + 1e-9
+        assert np.linalg.norm(cmd.angular) <= MAX_TURN + 1e-9
+        assert 0.0 <= cmd.gripper <= 0.08
+        if not cmd.enable:
+            assert not cmd.linear.any() and not cmd.angular.any()
+
+
+def test_arranged_scenes_meet_the_precondition_in_physics(bridge):
+    """The scene `arrange` makes is one the sim accepts: at rest, the precondition holds."""
+    for i, task in enumerate(sorted(TASKS)):
+        rng = np.random.default_rng(7 + i)
+        start = arrange(task, bridge.reset(seed=7 + i), rng)
+        assert start is not None, task
+        start.validate()
+        bridge.reset(state=start)
+        for _ in range(72):
+            bridge.step()
+        settled = bridge.scene_state()
+        if task == 'place_in_drawer':  # the block gets into the hand in the prelude
+            assert settled.drawer >= 0.12
+        elif task not in PRELUDE_TASKS:
+            assert TASKS[task].precondition(settled), task
+        for name, b in settled.blocks.items():
+            assert np.linalg.norm(b.pos - start.blocks[name].pos) < 0.01, (task, name)
+
+
+# --- variety, determinism, failure ---------------------------------------------------------------
+
+def test_style_speeds_span_half_to_double():
+    rng = np.random.default_rng(0)
+    speeds = np.array([Style.sample(rng).speed for _ in range(2000)])
+    assert speeds.min() >= 0.5 and speeds.max() <= 2.0
+    assert speeds.min() < 0.55 and speeds.max() > 1.9
+    assert 0.9 < math.exp(np.log(speeds).mean()) < 1.1  # log-uniform about 1
+    style = Style.sample(np.random.default_rng(1))
+    paces = [style.pace(t) / style.speed for t in np.linspace(0, 10, 200)]
+    assert max(paces) / min(paces) > 1.1  # the pace varies within a demonstration too
+
+
+def test_same_seed_same_commands_and_other_seeds_differ(bridge):
+    first = demo(bridge, 'turn_on_led', 3)
+    demo(bridge, 'lift_red_block_table', 3)  # whatever ran in between
+    again = demo(bridge, 'turn_on_led', 3)
+    other = demo(bridge, 'turn_on_led', 4)
+    assert first['success'] and again['success'] and other['success']
+    assert first['commands'] == again['commands']
+    np.testing.assert_array_equal(first['path'], again['path'])
+    assert first['style'] != other['style']
+    n = min(len(first['path']), len(other['path']))
+    assert np.abs(first['path'][:n] - other['path'][:n]).max() > 0.02
+
+
+def test_a_failed_demonstration_is_reported_as_failed(bridge):
+    """The operator plays on, but the detector says no: the hand never closes on the block."""
+    result = demo(bridge, 'lift_blue_block_table', 100, gripper=0.08)
+    assert result['commands'][-1].done and result['reflex'] is None
+    assert not result['detected'] and not result['success']
+
+
+# --- the operator alone, on an ideal arm ---------------------------------------------------------
+
+def ideal_run(task: str, start, rng, style, max_steps: int = MAX_STEPS) -> tuple:
+    """Drives the operator with an arm that does exactly what it is told; (commands, operator)."""
+    op = Operator(task, start, rng, style)
+    pos = skills.start_tcp(start)
+    quat = skills.tcp_quat(0.0)
+    width = start.gripper or 0.08
+    dt = 1.0 / CONTROL_RATE
+    commands = []
+    for k in range(max_steps):
+        cmd = op.update(pos, quat, width, 100.0 + k * dt)
+        commands.append(cmd)
+        if cmd.done:
+            break
+        if cmd.enable:
+            pos = pos + cmd.linear * dt
+            quat = geometry.normalize(geometry.mul(geometry.from_rotvec(cmd.angular * dt), quat))
+        width += float(np.clip(cmd.gripper - width, -0.1 * dt, 0.1 * dt))
+    return commands, op
+
+
+def test_slower_operators_take_longer(bridge):
+    rng = np.random.default_rng(5)
+    start = arrange('stack_block', bridge.reset(seed=5), rng)
+    base = Style.sample(np.random.default_rng(5))
+    lengths = {}
+    for speed in (0.5, 2.0):
+        style = Style(**{**base.__dict__, 'speed': speed, 'pause_rate': 0.0, 'overshoot': 0.0})
+        commands, op = ideal_run('stack_block', start, np.random.default_rng(9), style)
+        assert commands[-1].done
+        lengths[speed] = op.demo_steps
+        assert max(np.linalg.norm(c.linear) for c in commands) <= MAX_SPEED + 1e-9
+    assert lengths[0.5] > 1.5 * lengths[2.0], lengths
+
+
+def test_pauses_and_letting_go_of_the_dead_man(bridge):
+    rng = np.random.default_rng(2)
+    start = arrange('push_pink_block_left', bridge.reset(seed=2), rng)
+    base = Style.sample(rng)
+    style = Style(**{**base.__dict__, 'pause_rate': 5.0, 'let_go': 1.0, 'speed': 0.5})
+    commands, op = ideal_run('push_pink_block_left', start, np.random.default_rng(3), style)
+    assert commands[-1].done
+    off = [c for c in commands[:-1] if not c.enable]
+    assert off and all(not c.linear.any() for c in off)
+    assert op.pause_count >= 1
+
+
+def test_only_the_place_tasks_have_a_prelude(bridge):
+    for task in sorted(TASKS):
+        rng = np.random.default_rng(11)
+        start = arrange(task, bridge.reset(seed=11), rng)
+        op = Operator(task, start, rng, Style.sample(rng))
+        assert op.phase == ('prelude' if task in PRELUDE_TASKS else 'demo'), task
+        assert isinstance(op.update(skills.start_tcp(start), skills.tcp_quat(0.0), 0.08, 0.0),
+                          Command)
