@@ -1,0 +1,42 @@
+"""The README's learning commands on the committed sample bags and checkpoint, as a user runs them."""
+
+import json
+import subprocess
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+SAMPLE = ROOT / 'bags' / 'sample'
+ENCODER = ROOT / 'checkpoints' / 'representation'
+
+
+def ros2run(*args, timeout=600):
+    return subprocess.run([str(ROOT / 'tools' / 'ros2run'), *map(str, args)], capture_output=True,
+                          text=True, timeout=timeout)
+
+
+def test_sample_set_is_small_and_listed():
+    manifest = json.loads((SAMPLE / 'manifest.json').read_text())
+    bags = [SAMPLE / d['bag'] for d in manifest['demos']]
+    assert len(bags) >= 6 and all((b / 'metadata.yaml').exists() for b in bags)
+    size = sum(f.stat().st_size for f in SAMPLE.rglob('*') if f.is_file())
+    assert size <= 20 * 2**20
+    assert {d['storage'] for d in manifest['demos']} == {'sqlite3', 'mcap'}
+
+
+def test_subgoals_from_the_sample_bags_with_the_committed_encoder(tmp_path):
+    run = ros2run('taksie_learning', 'select_subgoals', '--bags', SAMPLE, '--encoder', ENCODER,
+                  '--out', tmp_path, '--no-cache')
+    assert run.returncode == 0, run.stderr[-2000:]
+    result = json.loads((tmp_path / 'subgoals.json').read_text())
+    assert len(result['episodes']) >= 6 and result['stats']['mean_subgoals'] >= 1.0
+    assert len(list(tmp_path.glob('*.png'))) == len(result['episodes'])
+
+
+def test_training_the_encoder_on_the_sample_bags_runs_and_resumes(tmp_path):
+    args = ['taksie_learning', 'train_representation', '--bags', SAMPLE, '--out', tmp_path / 'enc',
+            '--batch', '8', '--no-progress', '--no-cache']
+    first = ros2run(*args, '--steps', '2')
+    assert first.returncode == 0, first.stderr[-2000:]
+    second = ros2run(*args, '--steps', '4')
+    assert second.returncode == 0, second.stderr[-2000:]
+    assert json.loads(second.stdout.strip().splitlines()[-1])['step'] == 4
