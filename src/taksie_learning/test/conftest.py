@@ -1,8 +1,12 @@
 """Shared test setup: one torch thread (the CI machine's cores are shared), small synthetic demos."""
+import io
+
 import numpy as np
 import pytest
 import torch
+from PIL import Image as PILImage
 from rclpy.serialization import serialize_message
+from sensor_msgs.msg import CompressedImage
 from std_msgs.msg import Float64, String
 
 from taksie_common import convert
@@ -42,7 +46,8 @@ def write_demo_bag(path, frames: np.ndarray, *, topics=EpisodeTopics(), encoding
     """A demonstration bag as the recorder writes it: frames at 30 Hz (stamped from t = 1 s,
     received 2 ms later), poses at 60 Hz moving 0.01 m a frame along x, gripper closing at frame
     20 (commanded at frame 18), joint states, the instruction."""
-    streams = {'image': 'sensor_msgs/msg/Image', 'pose': 'geometry_msgs/msg/PoseStamped',
+    streams = {'image': 'sensor_msgs/msg/CompressedImage' if encoding == 'png'
+               else 'sensor_msgs/msg/Image', 'pose': 'geometry_msgs/msg/PoseStamped',
                'gripper': 'sensor_msgs/msg/JointState', 'joints': 'sensor_msgs/msg/JointState',
                'gripper_command': 'std_msgs/msg/Float64', 'instruction': 'std_msgs/msg/String'}
     with BagWriter(path, storage=storage) as bag:
@@ -55,6 +60,10 @@ def write_demo_bag(path, frames: np.ndarray, *, topics=EpisodeTopics(), encoding
             t = 1.0 + i / 30
             ns = int(t * 1e9) + 2_000_000
             img = convert.rgb_to_image(f, t, 'cam')
+            if encoding == 'png':  # a compressed stream, as image_transport publishes it
+                buf = io.BytesIO()
+                PILImage.fromarray(f).save(buf, format='PNG')
+                img = CompressedImage(header=img.header, format='rgb8; png compressed', data=buf.getvalue())
             if encoding == 'bgr8':
                 img.encoding = 'bgr8'
                 img.data = f[:, :, ::-1].tobytes()

@@ -46,6 +46,12 @@ def test_foreign_topic_names_and_bgr8_read_after_remapping(tmp_path):
     assert np.array_equal(ep.frames[1], frame(2))
 
 
+def test_compressed_frames_are_decoded(tmp_path):
+    topics = EpisodeTopics.parse(['image=/rs/color/image_raw/compressed'])
+    ep = episodes.decode(write_bag(tmp_path / 'png', topics=topics, encoding='png'), topics)
+    assert len(ep) == N // 2 and np.array_equal(ep.frames[3], frame(6))
+
+
 @pytest.mark.parametrize('skip, match', [(('pose',), r'pose \(/franka_robot_state_broadcaster'),
                                          (('image', 'joints'), 'image .* joints')])
 def test_a_missing_topic_is_named(tmp_path, skip, match):
