@@ -1,0 +1,19 @@
+<?xml version="1.0"?>
+<?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
+<package format="3">
+  <name>taksie_generator</name>
+  <version>0.1.0</version>
+  <description>TaKSIE's subgoal generator: an InstructPix2Pix-style diffusion model that edits the current camera frame into the next subgoal image, conditioned on the language command and a GRU progress embedding.</description>
+  <maintainer email="taksie@example.org">TaKSIE developers</maintainer>
+  <license>Apache-2.0</license>
+
+  <exec_depend>taksie_common</exec_depend>
+  <exec_depend>taksie_learning</exec_depend>
+  <exec_depend>python3-numpy</exec_depend>
+
+  <test_depend>python3-pytest</test_depend>
+
+  <export>
+    <build_type>ament_python</build_type>
+  </export>
+</package>

@@ -1,0 +1,127 @@
+"""Noise schedule, training loss and DDIM sampling with three-way (text + image) guidance.
+
+Three-way guidance (ALGORITHM.md, InstructPix2Pix):
+
+    eps = e(n, 0) + s_img * (e(n, I) - e(n, 0)) + s_txt * (e(c, I) - e(n, I))
+
+``c`` the command's tokens, ``n`` the negative prompt's (the empty prompt when there is none),
+``I`` the current image and ``0`` the zero image. The three predictions come from one batched call
+of the network (batch ``3 B``). With ``s_img = s_txt = 1`` it is exactly ``e(c, I)``.
+"""
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import torch
+from diffusers import DDIMScheduler
+from torch.nn import functional as F
+
+from taksie_common import tasks
+from taksie_generator.model import GeneratorConfig, images_to_tensor, tensor_to_images
+
+# eps_fn(noisy (N,3,H,W), t (N,), current (N,3,H,W), tokens (N,L,D), mask (N,L),
+#        history (N,K,F), history_len (N,)) -> eps (N,3,H,W); a SubgoalGenerator is one.
+EpsFn = Callable[..., torch.Tensor]
+
+ANTONYMS = {'open': 'close', 'close': 'open', 'left': 'right', 'right': 'left', 'on': 'off',
+            'off': 'on', 'stack': 'unstack', 'unstack': 'stack'}
+NO_NEGATIVE = ('lift', 'place', 'into')  # irreversible tasks: empty negative prompt
+
+
+def negative_prompt(command: str) -> str:
+    """The negative prompt of a command: its task's antonym instruction when the command is a
+    task's instruction (`taksie_common.tasks`), else the command with its reversible-task words
+    swapped (open <-> close, left <-> right, on <-> off, stack <-> unstack); empty for lift /
+    place / push-into tasks and for commands without such a word."""
+    for task in tasks.TASKS.values():
+        if task.instruction == command.strip():
+            return task.negative_prompt
+    words = command.split()
+    if any(w.lower() in NO_NEGATIVE for w in words):
+        return ''
+    swapped = [ANTONYMS.get(w.lower(), w) for w in words]
+    return ' '.join(swapped) if swapped != words else ''
+
+
+def make_scheduler(config: GeneratorConfig) -> DDIMScheduler:
+    """The DDIM scheduler of ``config``'s training schedule (used both to add noise in training
+    and to sample). Pixel space in [-1, 1], so samples are clipped to [-1, 1] at every step."""
+    return DDIMScheduler(num_train_timesteps=config.num_train_timesteps,
+                         beta_schedule=config.beta_schedule, clip_sample=True, clip_sample_range=1.0,
+                         set_alpha_to_one=True, steps_offset=0, prediction_type='epsilon',
+                         timestep_spacing='trailing')
+
+
+def diffusion_loss(eps_fn: EpsFn, scheduler: DDIMScheduler, target: torch.Tensor, current: torch.Tensor,
+                   text_tokens: torch.Tensor, text_mask: torch.Tensor, history: torch.Tensor,
+                   history_len: torch.Tensor, *, generator: torch.Generator | None = None) -> torch.Tensor:
+    """eps-MSE on ``target (B, 3, H, W)`` in [-1, 1] at uniformly drawn timesteps.
+
+    Apply :func:`taksie_generator.model.condition_dropout` to the conditioning first.
+    """
+    b = target.shape[0]
+    noise = torch.randn(target.shape, generator=generator).to(target)
+    t = torch.randint(0, scheduler.config.num_train_timesteps, (b,), generator=generator).to(target.device)
+    noisy = scheduler.add_noise(target, noise, t)
+    return F.mse_loss(eps_fn(noisy, t, current, text_tokens, text_mask, history, history_len), noise)
+
+
+def combine_guidance(e_uncond: torch.Tensor, e_image: torch.Tensor, e_full: torch.Tensor, *,
+                     text_scale: float, image_scale: float) -> torch.Tensor:
+    """``e(n,0) + s_img (e(n,I) - e(n,0)) + s_txt (e(c,I) - e(n,I))`` with ``e_uncond = e(n,0)``,
+    ``e_image = e(n,I)``, ``e_full = e(c,I)``."""
+    return e_uncond + image_scale * (e_image - e_uncond) + text_scale * (e_full - e_image)
+
+
+def _generator(seed: int | torch.Generator | None) -> torch.Generator:
+    if isinstance(seed, torch.Generator):
+        return seed
+    g = torch.Generator()
+    g.manual_seed(0 if seed is None else int(seed))
+    return g
+
+
+@torch.no_grad()
+def sample(eps_fn: EpsFn, scheduler: DDIMScheduler, current, text_tokens: torch.Tensor,
+           text_mask: torch.Tensor, negative_tokens: torch.Tensor, negative_mask: torch.Tensor,
+           history: torch.Tensor, history_len: torch.Tensor, *, steps: int = 50,
+           text_scale: float = 2.5, image_scale: float = 2.5,
+           seed: int | torch.Generator | None = 0) -> torch.Tensor:
+    """Generate subgoal images: uint8 ``(B, H, W, 3)`` from current frames uint8 ``(B, H, W, 3)``.
+
+    ``text_tokens``/``text_mask`` ``(B, L, D)``/``(B, L)`` encode the command;
+    ``negative_tokens``/``negative_mask`` the negative prompt, same shapes or ``(L, D)``/``(L,)``
+    to share one (encode ``['']`` when there is none); ``history (B, K, F)``, ``history_len (B,)``.
+    ``seed`` (an int or a CPU ``torch.Generator``) fixes the initial noise; DDIM with eta 0 adds none.
+    """
+    # 1. check and prepare inputs
+    if steps < 1:
+        raise ValueError(f'steps: must be >= 1, got {steps}')
+    image = images_to_tensor(current)
+    b = image.shape[0]
+    if negative_tokens.dim() == 2:
+        negative_tokens = negative_tokens.unsqueeze(0).expand(b, -1, -1)
+    if negative_mask.dim() == 1:
+        negative_mask = negative_mask.unsqueeze(0).expand(b, -1)
+    if tuple(negative_tokens.shape) != tuple(text_tokens.shape):
+        raise ValueError(f'negative_tokens has shape {tuple(negative_tokens.shape)}, '
+                         f'text_tokens {tuple(text_tokens.shape)}')
+    if tuple(negative_mask.shape) != tuple(text_mask.shape):
+        raise ValueError(f'negative_mask has shape {tuple(negative_mask.shape)}, '
+                         f'text_mask {tuple(text_mask.shape)}')
+    # 2. the three-way batch: [e(n, 0), e(n, I), e(c, I)]
+    image3 = torch.cat([torch.zeros_like(image), image, image])
+    tokens3 = torch.cat([negative_tokens, negative_tokens, text_tokens])
+    mask3 = torch.cat([negative_mask, negative_mask, text_mask])
+    history3, len3 = history.repeat(3, 1, 1), history_len.repeat(3)
+    # 3. initial noise and timesteps
+    x = torch.randn(image.shape, generator=_generator(seed))
+    scheduler.set_timesteps(steps)
+    # 4. denoise
+    for t in scheduler.timesteps:
+        e = eps_fn(x.repeat(3, 1, 1, 1), t.expand(3 * b), image3, tokens3, mask3, history3, len3)
+        e_uncond, e_image, e_full = e.chunk(3)
+        eps = combine_guidance(e_uncond, e_image, e_full, text_scale=text_scale, image_scale=image_scale)
+        x = scheduler.step(eps, t, x, eta=0.0, return_dict=False)[0]
+    # 5. back to images
+    return tensor_to_images(x)

@@ -1,0 +1,123 @@
+"""DDIM sampling with three-way guidance, on a tiny model and on stub eps functions."""
+import numpy as np
+import pytest
+import torch
+
+from taksie_generator.model import SubgoalGenerator
+from taksie_generator.sampling import (combine_guidance, diffusion_loss, make_scheduler, negative_prompt,
+                                       sample)
+
+
+def conditioning(config, b=2, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    s = config.image_size
+    return dict(current=torch.randint(0, 256, (b, s, s, 3), dtype=torch.uint8, generator=g).numpy(),
+                text_tokens=torch.randn(b, 4, config.text_dim, generator=g),
+                text_mask=torch.ones(b, 4, dtype=torch.bool),
+                negative_tokens=torch.zeros(4, config.text_dim),
+                negative_mask=torch.tensor([True, True, False, False]),
+                history=torch.randn(b, 2, config.feature_dim, generator=g),
+                history_len=torch.tensor([2, 1])[:b])
+
+
+def test_combine_guidance_formula():
+    e0, ei, ec = torch.tensor([1.0]), torch.tensor([3.0]), torch.tensor([10.0])
+    out = combine_guidance(e0, ei, ec, text_scale=2.5, image_scale=1.5)
+    assert out.item() == pytest.approx(1 + 1.5 * (3 - 1) + 2.5 * (10 - 3))
+    assert torch.equal(combine_guidance(e0, ei, ec, text_scale=1.0, image_scale=1.0), ec)
+
+
+class Stub:
+    """eps from the conditioning alone: records the three-way batch it is given."""
+
+    def __init__(self):
+        self.calls = []
+
+    def __call__(self, x, t, current, tokens, mask, history, history_len):
+        self.calls.append((current.clone(), tokens.clone()))
+        image_term = current.mean(dim=(1, 2, 3), keepdim=True)
+        return 0.1 * x + image_term + tokens.mean(dim=(1, 2))[:, None, None, None]
+
+
+def test_scales_one_reduce_to_the_conditional_prediction(tiny_config):
+    """With s_img = s_txt = 1 the guided sampler equals sampling e(c, I) alone."""
+    cond = conditioning(tiny_config)
+    sched = make_scheduler(tiny_config)
+    stub = Stub()
+    guided = sample(stub, sched, **cond, steps=4, text_scale=1.0, image_scale=1.0, seed=3)
+
+    def conditional_only(x, t, current, tokens, mask, history, history_len):
+        b = x.shape[0] // 3
+        c = slice(2 * b, 3 * b)  # the e(c, I) third of the batch
+        e = stub(x[:b], t[:b], current[c], tokens[c], mask[c], history[c], history_len[c])
+        return e.repeat(3, 1, 1, 1)
+    plain = sample(conditional_only, sched, **cond, steps=4, text_scale=5.0, image_scale=7.0, seed=3)
+    assert torch.equal(guided, plain)
+    current, tokens = stub.calls[0]  # the batch is [e(n, 0), e(n, I), e(c, I)]
+    assert (current[:2] == 0).all() and not (current[2:] == 0).all()
+    assert torch.equal(current[2:4], current[4:6])
+    assert (tokens[:4] == 0).all() and torch.equal(tokens[4:], cond['text_tokens'])
+
+
+def test_guidance_changes_the_output(tiny_config):
+    cond = conditioning(tiny_config)
+    sched = make_scheduler(tiny_config)
+    a = sample(Stub(), sched, **cond, steps=3, text_scale=1.0, image_scale=1.0)
+    b = sample(Stub(), sched, **cond, steps=3, text_scale=2.5, image_scale=2.5)
+    assert not torch.equal(a, b)
+
+
+def test_model_sampling_shapes_range_and_determinism(tiny_config):
+    torch.manual_seed(0)
+    model = SubgoalGenerator(tiny_config).eval()
+    cond = conditioning(tiny_config)
+    sched = make_scheduler(tiny_config)
+    a = sample(model, sched, **cond, steps=3, seed=7)
+    b = sample(model, sched, **cond, steps=3, seed=torch.Generator().manual_seed(7))
+    c = sample(model, sched, **cond, steps=3, seed=8)
+    assert a.shape == (2, 16, 16, 3) and a.dtype == torch.uint8
+    assert torch.equal(a, b) and not torch.equal(a, c)
+    assert int(a.min()) >= 0 and int(a.max()) <= 255 and a.float().std() > 0
+
+
+def test_sample_rejects_mismatched_negative(tiny_config):
+    cond = conditioning(tiny_config)
+    cond['negative_tokens'] = torch.zeros(3, tiny_config.text_dim)
+    with pytest.raises(ValueError, match='negative_tokens'):
+        sample(Stub(), make_scheduler(tiny_config), **cond, steps=2)
+
+
+def test_diffusion_loss_trains(tiny_config):
+    torch.manual_seed(0)
+    model = SubgoalGenerator(tiny_config)
+    sched = make_scheduler(tiny_config)
+    cond = conditioning(tiny_config)
+    from taksie_generator.model import images_to_tensor
+    current = images_to_tensor(cond['current'])
+    target = current.flip(-1)
+    opt = torch.optim.Adam(model.parameters(), lr=3e-3)
+    g = torch.Generator().manual_seed(0)
+    losses = []
+    for _ in range(30):
+        loss = diffusion_loss(model, sched, target, current, cond['text_tokens'], cond['text_mask'],
+                              cond['history'], cond['history_len'], generator=g)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        losses.append(loss.item())
+    assert np.isfinite(losses).all()
+    assert np.mean(losses[-10:]) < np.mean(losses[:10])
+
+
+@pytest.mark.parametrize('command, negative', [
+    ('push the red block to the left', 'push the red block to the right'),
+    ('open the drawer', 'close the drawer'),
+    ('turn on the lightbulb', 'turn off the lightbulb'),
+    ('unstack the blocks', 'stack the blocks'),
+    ('lift the red block', ''),
+    ('place the block on the table', ''),
+    ('push the block into the drawer', ''),
+    ('rotate the blue block', ''),
+])
+def test_negative_prompt(command, negative):
+    assert negative_prompt(command) == negative
