@@ -40,3 +40,21 @@ def test_training_the_encoder_on_the_sample_bags_runs_and_resumes(tmp_path):
     second = ros2run(*args, '--steps', '4')
     assert second.returncode == 0, second.stderr[-2000:]
     assert json.loads(second.stdout.strip().splitlines()[-1])['step'] == 4
+
+
+def test_generator_trains_in_two_stages_on_the_sample_bags_and_resumes(tmp_path):
+    common = ['--bags', SAMPLE, '--encoder', ENCODER, '--batch', '4', '--no-progress', '--no-cache']
+    stage1 = ros2run('taksie_generator', 'train', *common, '--out', tmp_path / 's1', '--stage', '1',
+                     '--steps', '2')
+    assert stage1.returncode == 0, stage1.stderr[-2000:]
+    stage2 = ros2run('taksie_generator', 'train', *common, '--out', tmp_path / 's2', '--stage', '2',
+                     '--init', tmp_path / 's1', '--steps', '2', '--sample-every', '2')
+    assert stage2.returncode == 0, stage2.stderr[-2000:]
+    assert (tmp_path / 's2' / 'samples' / 'step_000002.png').stat().st_size > 1000
+    resumed = ros2run('taksie_generator', 'train', *common, '--out', tmp_path / 's2', '--stage', '2',
+                      '--steps', '3', '--sample-every', '100')
+    assert resumed.returncode == 0, resumed.stderr[-2000:]
+    assert json.loads(resumed.stdout.strip().splitlines()[-1])['step'] == 3
+    wrong = ros2run('taksie_generator', 'train', *common, '--out', tmp_path / 's2', '--stage', '1',
+                    '--steps', '4')
+    assert wrong.returncode == 1 and 'stage 2 run' in wrong.stderr

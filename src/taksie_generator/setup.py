@@ -21,6 +21,8 @@ setup(
     license='Apache-2.0',
     extras_require={'test': ['pytest']},
     entry_points={
-        'console_scripts': [],
+        'console_scripts': [
+            'train = taksie_generator.train:main',
+        ],
     },
 )

@@ -1,0 +1,219 @@
+"""`ros2 run taksie_generator train`: the generator's two training stages, from bags.
+
+    train --bags bags --encoder checkpoints/representation --out checkpoints/generator_stage1 --stage 1
+    train --bags bags --encoder checkpoints/representation --out checkpoints/generator --stage 2 \\
+          --init checkpoints/generator_stage1
+
+Stage 1 fine-tunes the unconditional model on every demo frame (text, image and progress all
+dropped), which the paper calls key to realism. Stage 2 trains on (current keyframe -> next
+keyframe) pairs with their run-time progress history, co-training the GRU, with InstructPix2Pix
+conditioning dropout. Ground-truth subgoals are the released rule's on M (as `select_subgoals`).
+Resumes when --out holds a run; a sample grid (current | generated | ground truth) is written to
+--out/samples every --sample-every steps.
+"""
+
+import argparse
+import json
+import sys
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from PIL import Image
+from tqdm import tqdm
+
+from taksie_learning import checkpoint, episodes, representation, subgoals
+from taksie_learning.checkpoint import CheckpointError
+
+from .data import all_frames, history_batch, keyframe_pairs
+from .model import (GeneratorConfig, build_generator, condition_dropout, images_to_tensor,
+                    load_generator, save_generator, tensor_to_images)
+from .sampling import diffusion_loss, make_scheduler, sample
+from .text import MiniLMText
+
+STATE = 'train_state.json'
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    stage: int = 2
+    steps: int = 8000
+    batch: int = 32
+    lr: float = 1e-4
+    dropout: float = 0.05  # InstructPix2Pix: each of text / text+image / image
+    max_history: int = 8
+    checkpoint_every: int = 500
+    sample_every: int = 500
+    sample_steps: int = 10
+    seed: int = 0
+
+    def __post_init__(self):
+        if self.stage not in (1, 2):
+            raise ValueError(f'stage = {self.stage!r} must be 1 or 2')
+        for name in ('steps', 'batch', 'max_history', 'checkpoint_every', 'sample_every', 'sample_steps'):
+            if getattr(self, name) < 1:
+                raise ValueError(f'{name} = {getattr(self, name)!r} must be at least 1')
+
+
+@dataclass
+class Data:
+    frames: list  # per episode uint8 (T, S, S, 3)
+    features: list  # per episode float32 (T, F): M's embedding of each frame
+    tokens: list  # per episode (L, D) text tokens of the instruction
+    masks: list  # per episode (L,)
+    keys: list  # per episode subgoal indices (released rule)
+
+
+def prepare(eps: list, encoder, text, size: int) -> Data:
+    frames, features, tokens, masks, keys = [], [], [], [], []
+    for ep in tqdm(eps, desc='embedding', unit='demo'):
+        x = torch.as_tensor(ep.frames).permute(0, 3, 1, 2).float()
+        small = F.interpolate(x, size=(size, size), mode='area').round().clamp(0, 255)
+        frames.append(small.to(torch.uint8).permute(0, 2, 3, 1).contiguous().numpy())
+        emb = encoder.embed(ep.frames)
+        features.append(emb.astype(np.float32))
+        keys.append(subgoals.select_released(emb))
+        tok, mask = text.encode([ep.instruction])
+        tokens.append(tok[0])
+        masks.append(mask[0])
+    return Data(frames, features, tokens, masks, keys)
+
+
+def batch_tensors(data: Data, cfg: TrainConfig, gcfg: GeneratorConfig, rng: np.random.Generator,
+                  null: tuple, pairs: list, frames_index: list) -> tuple:
+    """(target, current, tokens, mask, history, history_len) for one training batch."""
+    if cfg.stage == 1:
+        picks = [frames_index[i] for i in rng.integers(len(frames_index), size=cfg.batch)]
+        target = images_to_tensor(np.stack([data.frames[e][t] for e, t in picks]))
+        current = torch.zeros_like(target)
+        tokens = null[0].expand(cfg.batch, *null[0].shape).clone()
+        mask = null[1].expand(cfg.batch, *null[1].shape).clone()
+        history = torch.zeros(cfg.batch, 1, gcfg.feature_dim)
+        history_len = torch.zeros(cfg.batch, dtype=torch.long)
+        return target, current, tokens, mask, history, history_len
+    chosen = [pairs[i] for i in rng.integers(len(pairs), size=cfg.batch)]
+    target = images_to_tensor(np.stack([data.frames[p.episode][p.target] for p in chosen]))
+    current = images_to_tensor(np.stack([data.frames[p.episode][p.current] for p in chosen]))
+    tokens = torch.stack([data.tokens[p.episode] for p in chosen])
+    mask = torch.stack([data.masks[p.episode] for p in chosen])
+    h, n = history_batch(data.features, chosen, cfg.max_history)
+    return target, current, tokens, mask, torch.as_tensor(h), torch.as_tensor(n)
+
+
+def write_grid(model, scheduler, data: Data, pairs: list, cfg: TrainConfig, null: tuple,
+               path: Path) -> None:
+    """Rows of current | generated | ground truth for a few fixed pairs."""
+    chosen = pairs[:: max(1, len(pairs) // 4)][:4]
+    current = np.stack([data.frames[p.episode][p.current] for p in chosen])
+    truth = np.stack([data.frames[p.episode][p.target] for p in chosen])
+    tokens = torch.stack([data.tokens[p.episode] for p in chosen])
+    mask = torch.stack([data.masks[p.episode] for p in chosen])
+    h, n = history_batch(data.features, chosen, cfg.max_history)
+    model.eval()
+    with torch.no_grad():
+        made = sample(model, scheduler, current, tokens, mask, null[0], null[1], torch.as_tensor(h),
+                      torch.as_tensor(n), steps=cfg.sample_steps, seed=0).numpy()
+    model.train()
+    rows = [np.concatenate([c, g, t], axis=1) for c, g, t in zip(current, made, truth)]
+    path.parent.mkdir(parents=True, exist_ok=True)
+    Image.fromarray(np.concatenate(rows, axis=0)).save(path)
+
+
+def train(data: Data, cfg: TrainConfig, gcfg: GeneratorConfig, out: Path, *, null: tuple,
+          init: Path | None = None, progress: bool = True) -> dict:
+    torch.manual_seed(cfg.seed)
+    out = Path(out)
+    state = {'step': 0, 'train': asdict(cfg), 'history': []}
+    if (out / STATE).exists():
+        state = json.loads((out / STATE).read_text())
+        if state['train']['stage'] != cfg.stage:
+            raise CheckpointError(f'{out / STATE}: a stage {state["train"]["stage"]} run, not stage {cfg.stage}')
+        model = load_generator(out)
+        if model.config != gcfg:
+            raise CheckpointError(f'{out}: the checkpoint was built with another generator config')
+    elif init is not None:
+        model = load_generator(init)
+        gcfg = model.config
+    else:
+        model = build_generator(gcfg)
+    model.train()
+    opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr)
+    if state['step']:
+        checkpoint.load_optimizer(out, opt)
+    scheduler = make_scheduler(gcfg)
+    pairs = keyframe_pairs(data.keys)
+    frames_index = all_frames([len(f) for f in data.frames])
+    rng = np.random.default_rng([cfg.seed, state['step']])
+    gen = torch.Generator().manual_seed(cfg.seed * 1_000_003 + state['step'])
+    start = time.monotonic()
+    first = state['step']
+    bar = tqdm(range(first, cfg.steps), initial=first, total=cfg.steps, desc=f'stage {cfg.stage}',
+               disable=not progress)
+    for step in bar:
+        target, current, tokens, mask, history, history_len = batch_tensors(
+            data, cfg, gcfg, rng, null, pairs, frames_index)
+        if cfg.stage == 2:
+            d = condition_dropout(tokens, mask, current, null[0], null[1], p=cfg.dropout, generator=gen)
+            tokens, mask, current = d.text_tokens, d.text_mask, d.current
+        loss = diffusion_loss(model, scheduler, target, current, tokens, mask, history, history_len,
+                              generator=gen)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        state['step'] = step + 1
+        bar.set_postfix(loss=f'{loss.item():.4f}')
+        if state['step'] % 50 == 0 or state['step'] == cfg.steps:
+            state['history'].append({'step': state['step'], 'loss': float(loss.item())})
+        if state['step'] % cfg.checkpoint_every == 0 or state['step'] == cfg.steps:
+            save_generator(out, model)
+            checkpoint.save_optimizer(out, opt)
+            (out / STATE).write_text(json.dumps(state, indent=1) + '\n')
+        if cfg.stage == 2 and (state['step'] % cfg.sample_every == 0 or state['step'] == cfg.steps):
+            write_grid(model, scheduler, data, pairs, cfg, null, out / 'samples' / f'step_{state["step"]:06d}.png')
+    rate = (state['step'] - first) / max(time.monotonic() - start, 1e-9)
+    return {'step': state['step'], 'loss': state['history'][-1]['loss'] if state['history'] else None,
+            'steps_per_s': rate, 'pairs': len(pairs), 'frames': len(frames_index)}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
+    episodes.add_arguments(ap)
+    ap.add_argument('--encoder', type=Path, default=Path('checkpoints/representation'),
+                    help='M: its features feed the progress GRU and pick the subgoals')
+    ap.add_argument('--out', type=Path, required=True)
+    ap.add_argument('--stage', type=int, choices=(1, 2), default=2)
+    ap.add_argument('--init', type=Path, default=None, help='start from this checkpoint (stage 1 for 2)')
+    ap.add_argument('--steps', type=int, default=8000)
+    ap.add_argument('--batch', type=int, default=32)
+    ap.add_argument('--lr', type=float, default=1e-4)
+    ap.add_argument('--seed', type=int, default=0)
+    ap.add_argument('--sample-every', type=int, default=500)
+    ap.add_argument('--checkpoint-every', type=int, default=500)
+    ap.add_argument('--size', type=int, default=64, help='image size (px)')
+    ap.add_argument('--no-progress', action='store_true')
+    args = ap.parse_args(argv)
+    try:
+        cfg = TrainConfig(stage=args.stage, steps=args.steps, batch=args.batch, lr=args.lr,
+                          seed=args.seed, sample_every=args.sample_every,
+                          checkpoint_every=args.checkpoint_every)
+        encoder = representation.load_encoder(args.encoder)
+        train_eps, _ = episodes.from_arguments(args, log=lambda m: print(m, file=sys.stderr))
+        gcfg = GeneratorConfig(image_size=args.size, feature_dim=encoder.dim)
+    except (episodes.EpisodeError, CheckpointError, ValueError, OSError) as err:
+        ap.exit(1, f'train: error: {err}\n')
+    text = MiniLMText()
+    null = tuple(v[0] for v in text.encode(['']))
+    data = prepare(train_eps, encoder, text, args.size)
+    try:
+        metrics = train(data, cfg, gcfg, args.out, null=null, init=args.init, progress=not args.no_progress)
+    except CheckpointError as err:
+        ap.exit(1, f'train: error: {err}\n')
+    print(json.dumps(metrics))
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
