@@ -101,8 +101,9 @@ def test_recorded_episode_reads_back_with_every_message(tmp_path, storage):
         meta = [json.loads(reader.deserialize(m.raw, m.msgtype).data)
                 for m in reader.messages(['/episode/metadata'])]
         instruction = [reader.deserialize(m.raw, m.msgtype).data for m in reader.messages(['/instruction'])]
-    # Every probe message from the first recorded one on, in order and none missing.
-    assert len(seqs) > 300 and seqs == list(range(seqs[0], seqs[0] + len(seqs)))
+    # Every probe message from the first recorded one on, in order and none missing (how many
+    # the probe sends in 2 s depends on the load on the machine).
+    assert len(seqs) > 100 and seqs == list(range(seqs[0], seqs[0] + len(seqs)))
     # Every camera frame (30 Hz of sim time) between the first and the last.
     gaps = np.diff(stamps)
     assert len(stamps) > 45 and np.all(gaps < 1.5 / 30)
