@@ -22,6 +22,7 @@ setup(
     extras_require={'test': ['pytest']},
     entry_points={
         'console_scripts': [
+            'node = taksie_generator.node:main',
             'train = taksie_generator.train:main',
         ],
     },

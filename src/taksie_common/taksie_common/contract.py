@@ -75,6 +75,8 @@ EPISODE_METADATA = Stream('/episode/metadata', 'std_msgs/msg/String', LATCHED)  
 # The TaKSIE graph's own topics.
 COMMAND = Stream('/taksie/command', 'std_msgs/msg/String', LATCHED)  # the language command
 SUBGOAL = Stream('/taksie/subgoal', 'sensor_msgs/msg/Image', LATCHED)  # the subgoal in force
+# JSON beside each subgoal: index, instruction, episode, stamp (= the subgoal image's), reason
+SUBGOAL_INFO = Stream('/taksie/subgoal_info', 'std_msgs/msg/String', LATCHED)
 SUBGOAL_REQUEST = Stream('/taksie/subgoal_request', 'std_msgs/msg/String', RELIABLE_10)  # JSON
 PROGRESS = Stream('/taksie/progress', 'std_msgs/msg/Float32', RELIABLE_10)  # similarity to it
 

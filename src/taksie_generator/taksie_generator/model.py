@@ -29,13 +29,15 @@ from torch.nn import functional as F
 from taksie_learning import checkpoint
 
 BETA_SCHEDULES = ('linear', 'scaled_linear', 'squaredcos_cap_v2')
+PREDICTION_TYPES = ('epsilon', 'v_prediction', 'sample')
 
 
 @dataclass(frozen=True)
 class GeneratorConfig:
     """Everything :class:`SubgoalGenerator` is built from (saved as the checkpoint's config.json).
 
-    Defaults are MEASURED.md's recommended CPU configuration (about 4 M parameters).
+    Defaults are MEASURED.md's CPU configuration (16 x 16 folded grid, attention at the lowest
+    level) with level 0 widened to 64 channels and image (x0) prediction: 6 M parameters.
     """
 
     KIND: ClassVar[str] = 'taksie_generator.subgoal_generator'
@@ -43,7 +45,7 @@ class GeneratorConfig:
 
     image_size: int = 64  # H = W of input and output images
     fold: int = 4  # pixel_unshuffle factor: the UNet runs at image_size / fold
-    block_out_channels: tuple[int, ...] = (32, 64, 128)
+    block_out_channels: tuple[int, ...] = (64, 128, 128)  # level 0 at least 3 fold^2 (see README)
     layers_per_block: int = 1
     attention_levels: tuple[bool, ...] = (False, False, True)  # cross-attention per level (mid block always)
     heads: int = 4  # attention heads in every cross-attention block
@@ -53,12 +55,14 @@ class GeneratorConfig:
     feature_dim: int = 128  # F: embedding size of the progress representation M
     progress_dim: int = 128  # GRU hidden size (= the progress embedding fed to the UNet)
     gru_layers: int = 2
+    max_history: int = 8  # the GRU reads at most the last this-many generation points
     num_train_timesteps: int = 1000  # diffusion schedule the model is trained under
     beta_schedule: str = 'squaredcos_cap_v2'
+    prediction_type: str = 'sample'  # what the UNet predicts: 'epsilon', 'v_prediction' or the image
 
     def __post_init__(self) -> None:
         for name in ('image_size', 'fold', 'layers_per_block', 'heads', 'norm_num_groups', 'text_dim',
-                     'cross_attention_dim', 'feature_dim', 'progress_dim', 'gru_layers',
+                     'cross_attention_dim', 'feature_dim', 'progress_dim', 'gru_layers', 'max_history',
                      'num_train_timesteps'):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
@@ -84,6 +88,8 @@ class GeneratorConfig:
                              f'the downsampling of {len(self.block_out_channels)} levels')
         if self.beta_schedule not in BETA_SCHEDULES:
             raise ValueError(f'beta_schedule: {self.beta_schedule!r} is not one of {BETA_SCHEDULES}')
+        if self.prediction_type not in PREDICTION_TYPES:
+            raise ValueError(f'prediction_type: {self.prediction_type!r} is not one of {PREDICTION_TYPES}')
 
     @property
     def channels(self) -> int:

@@ -48,14 +48,15 @@ def make_scheduler(config: GeneratorConfig) -> DDIMScheduler:
     and to sample). Pixel space in [-1, 1], so samples are clipped to [-1, 1] at every step."""
     return DDIMScheduler(num_train_timesteps=config.num_train_timesteps,
                          beta_schedule=config.beta_schedule, clip_sample=True, clip_sample_range=1.0,
-                         set_alpha_to_one=True, steps_offset=0, prediction_type='epsilon',
+                         set_alpha_to_one=True, steps_offset=0, prediction_type=config.prediction_type,
                          timestep_spacing='trailing')
 
 
 def diffusion_loss(eps_fn: EpsFn, scheduler: DDIMScheduler, target: torch.Tensor, current: torch.Tensor,
                    text_tokens: torch.Tensor, text_mask: torch.Tensor, history: torch.Tensor,
                    history_len: torch.Tensor, *, generator: torch.Generator | None = None) -> torch.Tensor:
-    """eps-MSE on ``target (B, 3, H, W)`` in [-1, 1] at uniformly drawn timesteps.
+    """MSE of the network's prediction (noise, velocity or image, as the scheduler's
+    ``prediction_type``) on ``target (B, 3, H, W)`` in [-1, 1] at uniformly drawn timesteps.
 
     Apply :func:`taksie_generator.model.condition_dropout` to the conditioning first.
     """
@@ -63,7 +64,14 @@ def diffusion_loss(eps_fn: EpsFn, scheduler: DDIMScheduler, target: torch.Tensor
     noise = torch.randn(target.shape, generator=generator).to(target)
     t = torch.randint(0, scheduler.config.num_train_timesteps, (b,), generator=generator).to(target.device)
     noisy = scheduler.add_noise(target, noise, t)
-    return F.mse_loss(eps_fn(noisy, t, current, text_tokens, text_mask, history, history_len), noise)
+    kind = scheduler.config.prediction_type
+    if kind == 'epsilon':
+        goal = noise
+    elif kind == 'v_prediction':
+        goal = scheduler.get_velocity(target, noise, t)
+    else:
+        goal = target
+    return F.mse_loss(eps_fn(noisy, t, current, text_tokens, text_mask, history, history_len), goal)
 
 
 def combine_guidance(e_uncond: torch.Tensor, e_image: torch.Tensor, e_full: torch.Tensor, *,
@@ -71,6 +79,10 @@ def combine_guidance(e_uncond: torch.Tensor, e_image: torch.Tensor, e_full: torc
     """``e(n,0) + s_img (e(n,I) - e(n,0)) + s_txt (e(c,I) - e(n,I))`` with ``e_uncond = e(n,0)``,
     ``e_image = e(n,I)``, ``e_full = e(c,I)``."""
     return e_uncond + image_scale * (e_image - e_uncond) + text_scale * (e_full - e_image)
+
+
+class Interrupted(Exception):
+    """Sampling was stopped by its ``interrupt`` callback."""
 
 
 def _generator(seed: int | torch.Generator | None) -> torch.Generator:
@@ -86,13 +98,16 @@ def sample(eps_fn: EpsFn, scheduler: DDIMScheduler, current, text_tokens: torch.
            text_mask: torch.Tensor, negative_tokens: torch.Tensor, negative_mask: torch.Tensor,
            history: torch.Tensor, history_len: torch.Tensor, *, steps: int = 50,
            text_scale: float = 2.5, image_scale: float = 2.5,
-           seed: int | torch.Generator | None = 0) -> torch.Tensor:
+           seed: int | torch.Generator | None = 0,
+           interrupt: Callable[[], bool] | None = None) -> torch.Tensor:
     """Generate subgoal images: uint8 ``(B, H, W, 3)`` from current frames uint8 ``(B, H, W, 3)``.
 
     ``text_tokens``/``text_mask`` ``(B, L, D)``/``(B, L)`` encode the command;
     ``negative_tokens``/``negative_mask`` the negative prompt, same shapes or ``(L, D)``/``(L,)``
     to share one (encode ``['']`` when there is none); ``history (B, K, F)``, ``history_len (B,)``.
     ``seed`` (an int or a CPU ``torch.Generator``) fixes the initial noise; DDIM with eta 0 adds none.
+    ``interrupt`` is asked before every denoising step; when it returns True, :class:`Interrupted`
+    is raised.
     """
     # 1. check and prepare inputs
     if steps < 1:
@@ -119,6 +134,8 @@ def sample(eps_fn: EpsFn, scheduler: DDIMScheduler, current, text_tokens: torch.
     scheduler.set_timesteps(steps)
     # 4. denoise
     for t in scheduler.timesteps:
+        if interrupt is not None and interrupt():
+            raise Interrupted(f'sampling interrupted before timestep {int(t)}')
         e = eps_fn(x.repeat(3, 1, 1, 1), t.expand(3 * b), image3, tokens3, mask3, history3, len3)
         e_uncond, e_image, e_full = e.chunk(3)
         eps = combine_guidance(e_uncond, e_image, e_full, text_scale=text_scale, image_scale=image_scale)

@@ -21,14 +21,13 @@ from pathlib import Path
 
 import numpy as np
 import torch
-import torch.nn.functional as F
 from PIL import Image
 from tqdm import tqdm
 
 from taksie_learning import checkpoint, episodes, representation, subgoals
 from taksie_learning.checkpoint import CheckpointError
 
-from .data import all_frames, history_batch, keyframe_pairs
+from .data import all_frames, history_batch, keyframe_pairs, resize_frames
 from .model import (GeneratorConfig, build_generator, condition_dropout, images_to_tensor,
                     load_generator, save_generator, tensor_to_images)
 from .sampling import diffusion_loss, make_scheduler, sample
@@ -42,9 +41,8 @@ class TrainConfig:
     stage: int = 2
     steps: int = 8000
     batch: int = 32
-    lr: float = 1e-4
+    lr: float = 5e-4
     dropout: float = 0.05  # InstructPix2Pix: each of text / text+image / image
-    max_history: int = 8
     checkpoint_every: int = 500
     sample_every: int = 500
     sample_steps: int = 10
@@ -53,7 +51,7 @@ class TrainConfig:
     def __post_init__(self):
         if self.stage not in (1, 2):
             raise ValueError(f'stage = {self.stage!r} must be 1 or 2')
-        for name in ('steps', 'batch', 'max_history', 'checkpoint_every', 'sample_every', 'sample_steps'):
+        for name in ('steps', 'batch', 'checkpoint_every', 'sample_every', 'sample_steps'):
             if getattr(self, name) < 1:
                 raise ValueError(f'{name} = {getattr(self, name)!r} must be at least 1')
 
@@ -70,9 +68,7 @@ class Data:
 def prepare(eps: list, encoder, text, size: int) -> Data:
     frames, features, tokens, masks, keys = [], [], [], [], []
     for ep in tqdm(eps, desc='embedding', unit='demo'):
-        x = torch.as_tensor(ep.frames).permute(0, 3, 1, 2).float()
-        small = F.interpolate(x, size=(size, size), mode='area').round().clamp(0, 255)
-        frames.append(small.to(torch.uint8).permute(0, 2, 3, 1).contiguous().numpy())
+        frames.append(resize_frames(ep.frames, size))
         emb = encoder.embed(ep.frames)
         features.append(emb.astype(np.float32))
         keys.append(subgoals.select_released(emb))
@@ -99,7 +95,7 @@ def batch_tensors(data: Data, cfg: TrainConfig, gcfg: GeneratorConfig, rng: np.r
     current = images_to_tensor(np.stack([data.frames[p.episode][p.current] for p in chosen]))
     tokens = torch.stack([data.tokens[p.episode] for p in chosen])
     mask = torch.stack([data.masks[p.episode] for p in chosen])
-    h, n = history_batch(data.features, chosen, cfg.max_history)
+    h, n = history_batch(data.features, chosen, gcfg.max_history)
     return target, current, tokens, mask, torch.as_tensor(h), torch.as_tensor(n)
 
 
@@ -111,7 +107,7 @@ def write_grid(model, scheduler, data: Data, pairs: list, cfg: TrainConfig, null
     truth = np.stack([data.frames[p.episode][p.target] for p in chosen])
     tokens = torch.stack([data.tokens[p.episode] for p in chosen])
     mask = torch.stack([data.masks[p.episode] for p in chosen])
-    h, n = history_batch(data.features, chosen, cfg.max_history)
+    h, n = history_batch(data.features, chosen, model.config.max_history)
     model.eval()
     with torch.no_grad():
         made = sample(model, scheduler, current, tokens, mask, null[0], null[1], torch.as_tensor(h),
@@ -188,7 +184,7 @@ def main(argv=None) -> int:
     ap.add_argument('--init', type=Path, default=None, help='start from this checkpoint (stage 1 for 2)')
     ap.add_argument('--steps', type=int, default=8000)
     ap.add_argument('--batch', type=int, default=32)
-    ap.add_argument('--lr', type=float, default=1e-4)
+    ap.add_argument('--lr', type=float, default=5e-4)
     ap.add_argument('--seed', type=int, default=0)
     ap.add_argument('--sample-every', type=int, default=500)
     ap.add_argument('--checkpoint-every', type=int, default=500)

@@ -1,0 +1,127 @@
+"""The generator's run-time loop, ROS-free: one episode's subgoals from camera frames.
+
+`begin(instruction)` starts an episode: the command and its negative prompt are encoded once and
+the progress history is emptied. Each `next(frame)` appends the frame to the history (the frames at
+which subgoals were generated, as in training: `data.keyframe_pairs`), embeds it with the
+representation M for the GRU, and samples the next subgoal. Subgoal `i` of an episode uses seed
+`seed + i`, so a rerun with the same frames gives the same images.
+"""
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from .data import resize_frames
+from .model import SubgoalGenerator
+from .sampling import make_scheduler, negative_prompt, sample
+
+
+@dataclass(frozen=True)
+class SamplingConfig:
+    """How subgoals are sampled (paper: 50 steps, guidance 2.5 / 2.5)."""
+
+    steps: int = 10
+    text_scale: float = 2.5
+    image_scale: float = 2.5
+    seed: int = 0
+    negative_prompts: bool = True  # antonym negative prompts from the task table (ablation: off)
+
+    def __post_init__(self) -> None:
+        if isinstance(self.steps, bool) or not isinstance(self.steps, int) or self.steps < 1:
+            raise ValueError(f'steps: must be a positive int, got {self.steps!r}')
+        for name in ('text_scale', 'image_scale'):
+            value = getattr(self, name)
+            if not np.isfinite(value) or value < 0:
+                raise ValueError(f'{name}: must be a finite number >= 0, got {value!r}')
+
+
+@dataclass(frozen=True)
+class Subgoal:
+    image: np.ndarray  # uint8 (S, S, 3), S the generator's image size
+    index: int  # 0 for the episode's first subgoal
+    instruction: str
+    negative_prompt: str
+    history_len: int  # generation points the GRU read, this frame included
+    seconds: float  # wall time of sampling
+
+
+def check_frame(frame: np.ndarray) -> np.ndarray:
+    """An RGB camera frame uint8 ``(H, W, 3)``, or ValueError naming what is wrong with it."""
+    frame = np.asarray(frame)
+    if frame.dtype != np.uint8 or frame.ndim != 3 or frame.shape[2] != 3 or min(frame.shape[:2]) < 1:
+        raise ValueError(f'frame must be uint8 (H, W, 3), got {frame.dtype} {frame.shape}')
+    return frame
+
+
+class SubgoalPlanner:
+    """Episode state and sampling around a trained :class:`SubgoalGenerator`.
+
+    ``encoder`` is the representation M the generator was trained with (its ``embed`` feeds the
+    GRU); ``text`` a :class:`taksie_generator.text.TextEncoder` of the checkpoint's ``text_dim``.
+    """
+
+    def __init__(self, model: SubgoalGenerator, encoder, text, sampling: SamplingConfig | None = None):
+        cfg = model.config
+        if encoder.dim != cfg.feature_dim:
+            raise ValueError(f'encoder: {encoder.dim}-d features, but the generator was trained on '
+                             f'{cfg.feature_dim}-d ones (use the representation it was trained with)')
+        if text.dim != cfg.text_dim:
+            raise ValueError(f'text encoder: {text.dim}-d tokens, but the generator expects {cfg.text_dim}-d')
+        self.model = model.eval()
+        self.encoder = encoder
+        self.text = text
+        self.sampling = sampling or SamplingConfig()
+        self.scheduler = make_scheduler(cfg)
+        self.instruction: str | None = None
+        self._features: list[np.ndarray] = []
+        self._tokens = self._negative = None
+
+    @property
+    def image_size(self) -> int:
+        return self.model.config.image_size
+
+    @property
+    def count(self) -> int:
+        """Subgoals generated in this episode so far."""
+        return len(self._features)
+
+    def begin(self, instruction: str) -> None:
+        """Start an episode for ``instruction`` (ValueError when it is empty)."""
+        instruction = instruction.strip() if isinstance(instruction, str) else ''
+        if not instruction:
+            raise ValueError('instruction: empty; say what the robot should do')
+        negative = negative_prompt(instruction) if self.sampling.negative_prompts else ''
+        tokens, mask = self.text.encode([instruction, negative])
+        self._tokens = (tokens[:1], mask[:1])
+        self._negative = (tokens[1], mask[1], negative)
+        self.instruction = instruction
+        self._features = []
+
+    def next(self, frame: np.ndarray, *, interrupt: Callable[[], bool] | None = None) -> Subgoal:
+        """The next subgoal from the current camera ``frame`` (uint8 ``(H, W, 3)``, any size).
+
+        Raises ValueError on a bad frame or before :meth:`begin`, and
+        :class:`taksie_generator.sampling.Interrupted` when ``interrupt`` stops sampling; the
+        history is only extended by a subgoal that was made.
+        """
+        if self.instruction is None:
+            raise ValueError('no instruction: call begin() first')
+        frame = check_frame(frame)
+        start = time.perf_counter()
+        cfg, s = self.model.config, self.sampling
+        features = self._features + [self.encoder.embed(frame[None])[0].astype(np.float32)]
+        history = np.stack(features[-cfg.max_history:])
+        current = resize_frames(frame[None], cfg.image_size)
+        tokens, mask = self._tokens
+        neg_tokens, neg_mask, negative = self._negative
+        image = sample(self.model, self.scheduler, current, tokens, mask, neg_tokens, neg_mask,
+                       torch.as_tensor(history)[None], torch.tensor([len(history)]), steps=s.steps,
+                       text_scale=s.text_scale, image_scale=s.image_scale, seed=s.seed + len(self._features),
+                       interrupt=interrupt)[0].numpy()
+        self._features = features
+        return Subgoal(image, len(features) - 1, self.instruction, negative, len(history),
+                       time.perf_counter() - start)

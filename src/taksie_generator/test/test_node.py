@@ -1,0 +1,169 @@
+"""The generator's run-time planner (ROS-free) and its node over real rclpy / Fast DDS."""
+import json
+import time
+
+import numpy as np
+import pytest
+import rclpy
+from rclpy.context import Context
+from rclpy.executors import MultiThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import Image
+from std_msgs.msg import String
+
+from taksie_common import convert
+from taksie_generator.core import SamplingConfig, SubgoalPlanner
+from taksie_generator.model import GeneratorConfig, SubgoalGenerator, save_generator
+from taksie_generator.node import GeneratorNode
+from taksie_generator.sampling import Interrupted
+from taksie_generator.text import MiniLMText
+from taksie_learning.representation import EncoderConfig, build_encoder, save_encoder
+
+from conftest import TINY
+
+FRAME = np.random.default_rng(0).integers(0, 256, (48, 64, 3), dtype=np.uint8)
+
+
+@pytest.fixture(scope='module')
+def text():
+    return MiniLMText()
+
+
+@pytest.fixture(scope='module')
+def parts(text):
+    encoder = build_encoder(EncoderConfig(kind='tcn', dim=6, width=8, input_size=32), random_init=True)
+    model = SubgoalGenerator(GeneratorConfig(**{**TINY, 'text_dim': text.dim}))
+    return model, encoder
+
+
+@pytest.fixture(scope='module')
+def checkpoints(parts, tmp_path_factory):
+    model, encoder = parts
+    root = tmp_path_factory.mktemp('ckpt')
+    save_generator(root / 'generator', model)
+    save_encoder(root / 'encoder', encoder)
+    return root
+
+
+def test_planner_grows_the_history_and_is_seeded(parts, text):
+    model, encoder = parts
+    planner = SubgoalPlanner(model, encoder, text, SamplingConfig(steps=2))
+    planner.begin('push the red block to the left')
+    a = planner.next(FRAME)
+    b = planner.next(FRAME)
+    assert a.image.shape == (16, 16, 3) and a.image.dtype == np.uint8
+    assert (a.index, a.history_len, b.index, b.history_len) == (0, 1, 1, 2)
+    assert a.negative_prompt == 'push the red block to the right'
+    planner.begin('push the red block to the left')  # a new episode replays the same images
+    assert np.array_equal(planner.next(FRAME).image, a.image)
+    assert np.array_equal(planner.next(FRAME).image, b.image)
+
+
+def test_an_interrupted_subgoal_leaves_the_history_alone(parts, text):
+    model, encoder = parts
+    planner = SubgoalPlanner(model, encoder, text, SamplingConfig(steps=3))
+    planner.begin('open the drawer')
+    calls = []
+    with pytest.raises(Interrupted):
+        planner.next(FRAME, interrupt=lambda: calls.append(1) or len(calls) > 1)
+    assert len(calls) == 2 and planner.count == 0
+    assert planner.next(FRAME).index == 0
+
+
+def test_planner_rejects_bad_input_by_name(parts, text):
+    model, encoder = parts
+    planner = SubgoalPlanner(model, encoder, text, SamplingConfig(steps=1))
+    with pytest.raises(ValueError, match='begin'):
+        planner.next(FRAME)
+    with pytest.raises(ValueError, match='instruction: empty'):
+        planner.begin('   ')
+    planner.begin('open the drawer')
+    with pytest.raises(ValueError, match='uint8'):
+        planner.next(FRAME.astype(np.float32))
+    with pytest.raises(ValueError, match=r'\(H, W, 3\)'):
+        planner.next(FRAME[..., :2])
+    assert planner.count == 0  # nothing was added by the rejected frames
+    wrong = build_encoder(EncoderConfig(kind='tcn', dim=5, width=8, input_size=32), random_init=True)
+    with pytest.raises(ValueError, match='6-d'):
+        SubgoalPlanner(model, wrong, text)
+    with pytest.raises(ValueError, match='steps'):
+        SamplingConfig(steps=0)
+
+
+def test_node_publishes_on_a_command_and_on_each_request_and_rejects_bad_input(checkpoints):
+    ctx = Context()
+    rclpy.init(context=ctx)
+    node = GeneratorNode(context=ctx, parameter_overrides=[
+        Parameter('checkpoint', value=str(checkpoints / 'generator')),
+        Parameter('encoder', value=str(checkpoints / 'encoder')), Parameter('steps', value=2)])
+    probe = Node('probe', context=ctx)
+    latched = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    subgoals, infos = [], []
+    probe.create_subscription(Image, '/taksie/subgoal', subgoals.append, latched)
+    probe.create_subscription(String, '/taksie/subgoal_info', lambda m: infos.append(json.loads(m.data)), latched)
+    camera = probe.create_publisher(Image, '/camera/color/image_raw',
+                                    QoSProfile(depth=5, reliability=ReliabilityPolicy.BEST_EFFORT))
+    command = probe.create_publisher(String, '/taksie/command', latched)
+    request = probe.create_publisher(String, '/taksie/subgoal_request', 10)
+    executor = MultiThreadedExecutor(num_threads=2, context=ctx)
+    executor.add_node(node)
+    executor.add_node(probe)
+
+    def spin_until(cond, timeout=20.0):
+        end = time.monotonic() + timeout
+        while not cond():
+            assert time.monotonic() < end, 'timed out'
+            executor.spin_once(timeout_sec=0.02)
+
+    try:
+        spin_until(lambda: camera.get_subscription_count() > 0 and request.get_subscription_count() > 0)
+        command.publish(String(data='  '))  # rejected: no episode starts
+        bad = convert.rgb_to_image(FRAME, 1.0, 'cam')
+        bad.encoding = 'yuv422'
+        camera.publish(bad)
+        short = convert.rgb_to_image(FRAME, 1.0, 'cam')
+        short.data = short.data[:-5]
+        camera.publish(short)
+        end = time.monotonic() + 1.0
+        while time.monotonic() < end:
+            executor.spin_once(timeout_sec=0.02)
+        assert node._instruction is None and node._frame is None and not subgoals
+
+        command.publish(String(data='open the drawer'))  # waits for a good frame
+        spin_until(lambda: node._instruction == 'open the drawer')
+        camera.publish(convert.rgb_to_image(FRAME, 2.0, 'cam'))
+        spin_until(lambda: len(infos) == 1 and len(subgoals) == 1)
+        assert infos[0]['index'] == 0 and infos[0]['reason'] == 'instruction'
+        assert infos[0]['instruction'] == 'open the drawer' and infos[0]['negative_prompt'] == 'close the drawer'
+        assert (subgoals[0].width, subgoals[0].height, subgoals[0].encoding) == (16, 16, 'rgb8')
+        assert convert.from_time(subgoals[0].header.stamp) == pytest.approx(2.0)
+
+        camera.publish(convert.rgb_to_image(FRAME[::-1].copy(), 3.0, 'cam'))
+        spin_until(lambda: node._frame is not None and node._frame[1] == pytest.approx(3.0))
+        request.publish(String(data=json.dumps({'reason': 'reached'})))
+        spin_until(lambda: len(infos) == 2)
+        assert infos[1]['index'] == 1 and infos[1]['reason'] == 'reached' and infos[1]['history_len'] == 2
+
+        command.publish(String(data='push the red block to the left'))  # a new episode starts at 0
+        spin_until(lambda: len(infos) == 3)
+        assert infos[2]['episode'] == infos[1]['episode'] + 1 and infos[2]['index'] == 0
+    finally:
+        executor.shutdown()
+        probe.destroy_node()
+        node.destroy_node()
+        rclpy.shutdown(context=ctx)
+
+
+def test_node_with_a_missing_checkpoint_names_it(tmp_path):
+    ctx = Context()
+    rclpy.init(context=ctx)
+    try:
+        with pytest.raises(Exception, match='config.json'):
+            GeneratorNode(context=ctx, parameter_overrides=[Parameter('checkpoint', value=str(tmp_path / 'x'))])
+    finally:
+        rclpy.shutdown(context=ctx)
+
+
+
