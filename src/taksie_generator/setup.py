@@ -24,6 +24,7 @@ setup(
         'console_scripts': [
             'node = taksie_generator.node:main',
             'train = taksie_generator.train:main',
+            'quality = taksie_generator.quality:main',
         ],
     },
 )

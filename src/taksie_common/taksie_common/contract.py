@@ -79,6 +79,7 @@ SUBGOAL = Stream('/taksie/subgoal', 'sensor_msgs/msg/Image', LATCHED)  # the sub
 SUBGOAL_INFO = Stream('/taksie/subgoal_info', 'std_msgs/msg/String', LATCHED)
 SUBGOAL_REQUEST = Stream('/taksie/subgoal_request', 'std_msgs/msg/String', RELIABLE_10)  # JSON
 PROGRESS = Stream('/taksie/progress', 'std_msgs/msg/Float32', RELIABLE_10)  # similarity to it
+ESTOP = Stream('/taksie/estop', 'std_msgs/msg/Bool', LATCHED)  # True: the policy halts and holds
 
 # Sim-only interfaces, all under /sim (JSON in std_msgs/String, see taksie_common.scene_state).
 SIM_RESET = Stream('/sim/reset', 'std_msgs/msg/String', RELIABLE_10)

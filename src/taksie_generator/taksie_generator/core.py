@@ -15,7 +15,8 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from .data import resize_frames
+from taksie_learning.images import resize_frames
+
 from .model import SubgoalGenerator
 from .sampling import make_scheduler, negative_prompt, sample
 

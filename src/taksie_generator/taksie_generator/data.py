@@ -11,8 +11,6 @@ M's features of those frames.
 from dataclasses import dataclass
 
 import numpy as np
-import torch
-from torch.nn import functional as F
 
 
 @dataclass(frozen=True)
@@ -57,10 +55,3 @@ def all_frames(lengths: list) -> list:
     """(episode, frame) of every frame: stage 1 fine-tunes the unconditional model on all of them."""
     return [(e, t) for e, n in enumerate(lengths) for t in range(n)]
 
-
-def resize_frames(frames: np.ndarray, size: int) -> np.ndarray:
-    """uint8 ``(N, H, W, 3)`` -> uint8 ``(N, size, size, 3)`` by area averaging (training and run
-    time resize the same way)."""
-    x = torch.as_tensor(frames).permute(0, 3, 1, 2).float()
-    small = F.interpolate(x, size=(size, size), mode='area').round().clamp(0, 255)
-    return small.to(torch.uint8).permute(0, 2, 3, 1).contiguous().numpy()

@@ -28,11 +28,11 @@ from taksie_common import convert
 from taksie_common.qos import profile
 from taksie_common.ros import float_param, int_param, spin, text_param
 from taksie_learning import representation
+from taksie_learning.text import CLIPText, MiniLMText
 
 from .core import SamplingConfig, SubgoalPlanner
 from .model import load_generator
 from .sampling import Interrupted
-from .text import CLIPText, MiniLMText
 
 PARAMETERS = {
     'checkpoint': ('checkpoints/generator', text_param('generator checkpoint directory')),

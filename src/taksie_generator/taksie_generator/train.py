@@ -26,12 +26,13 @@ from tqdm import tqdm
 
 from taksie_learning import checkpoint, episodes, representation, subgoals
 from taksie_learning.checkpoint import CheckpointError
+from taksie_learning.images import resize_frames
+from taksie_learning.text import MiniLMText
 
-from .data import all_frames, history_batch, keyframe_pairs, resize_frames
+from .data import all_frames, history_batch, keyframe_pairs
 from .model import (GeneratorConfig, build_generator, condition_dropout, images_to_tensor,
-                    load_generator, save_generator, tensor_to_images)
+                    load_generator, save_generator)
 from .sampling import diffusion_loss, make_scheduler, sample
-from .text import MiniLMText
 
 STATE = 'train_state.json'
 
@@ -63,19 +64,22 @@ class Data:
     tokens: list  # per episode (L, D) text tokens of the instruction
     masks: list  # per episode (L,)
     keys: list  # per episode subgoal indices (released rule)
+    instructions: list  # per episode
 
 
-def prepare(eps: list, encoder, text, size: int) -> Data:
+def prepare(eps: list, encoder, text, size: int, *, interval: int = 0) -> Data:
+    """Frames at the generator's size, M's features, tokens, and the subgoal frames: the released
+    rule's on M, or every ``interval`` steps (SuSIE-style) when ``interval`` > 0."""
     frames, features, tokens, masks, keys = [], [], [], [], []
     for ep in tqdm(eps, desc='embedding', unit='demo'):
         frames.append(resize_frames(ep.frames, size))
         emb = encoder.embed(ep.frames)
         features.append(emb.astype(np.float32))
-        keys.append(subgoals.select_released(emb))
+        keys.append(subgoals.select_fixed(len(emb), interval) if interval else subgoals.select_released(emb))
         tok, mask = text.encode([ep.instruction])
         tokens.append(tok[0])
         masks.append(mask[0])
-    return Data(frames, features, tokens, masks, keys)
+    return Data(frames, features, tokens, masks, keys, [ep.instruction for ep in eps])
 
 
 def batch_tensors(data: Data, cfg: TrainConfig, gcfg: GeneratorConfig, rng: np.random.Generator,
@@ -189,6 +193,9 @@ def main(argv=None) -> int:
     ap.add_argument('--sample-every', type=int, default=500)
     ap.add_argument('--checkpoint-every', type=int, default=500)
     ap.add_argument('--size', type=int, default=64, help='image size (px)')
+    ap.add_argument('--interval', type=int, default=0,
+                    help='stage 2 subgoals every this many steps (SuSIE-style baseline); '
+                         '0: the released rule on M (TaKSIE)')
     ap.add_argument('--no-progress', action='store_true')
     args = ap.parse_args(argv)
     try:
@@ -202,7 +209,9 @@ def main(argv=None) -> int:
         ap.exit(1, f'train: error: {err}\n')
     text = MiniLMText()
     null = tuple(v[0] for v in text.encode(['']))
-    data = prepare(train_eps, encoder, text, args.size)
+    if args.interval < 0:
+        ap.exit(1, f'train: error: --interval {args.interval} must be >= 0\n')
+    data = prepare(train_eps, encoder, text, args.size, interval=args.interval)
     try:
         metrics = train(data, cfg, gcfg, args.out, null=null, init=args.init, progress=not args.no_progress)
     except CheckpointError as err:

@@ -18,7 +18,7 @@ from taksie_generator.core import SamplingConfig, SubgoalPlanner
 from taksie_generator.model import GeneratorConfig, SubgoalGenerator, save_generator
 from taksie_generator.node import GeneratorNode
 from taksie_generator.sampling import Interrupted
-from taksie_generator.text import MiniLMText
+from taksie_learning.text import MiniLMText
 from taksie_learning.representation import EncoderConfig, build_encoder, save_encoder
 
 from conftest import TINY

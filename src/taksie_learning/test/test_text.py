@@ -4,7 +4,7 @@ import json
 import pytest
 import torch
 
-from taksie_generator.text import CLIPText, MiniLMText
+from taksie_learning.text import CLIPText, MiniLMText
 
 LEFT, RIGHT = 'push the red block to the left', 'push the red block to the right'
 

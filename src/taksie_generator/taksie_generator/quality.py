@@ -1,0 +1,199 @@
+"""`ros2 run taksie_generator quality`: how close generated subgoals come to the demos' own.
+
+    quality --bags bags/sim --generator checkpoints/generator --baseline out/generator_fixed20
+
+On the held-out demos (the same name-hash split as training), every (current keyframe -> next
+keyframe) pair of the released rule on M is generated as at run time (history of generation
+points, antonym negative prompt, the node's default sampling) and compared with the ground-truth
+keyframe: cosine distance in M (0 = same embedding) and PSNR. References: copying the current
+frame, and the fixed-interval (SuSIE-style) model asked at the same frame with the history it
+would have had (a subgoal every `interval` steps). Also times one subgoal at the node's defaults
+and generates left / right subgoals from the same frames to show the command matters.
+
+Writes --out/quality.json, quality.md, grid.png (current | TaKSIE | fixed-interval | truth) and
+left_right.png.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+from PIL import Image, ImageDraw
+
+from taksie_learning import episodes, representation
+from taksie_learning.checkpoint import CheckpointError
+from taksie_learning.images import resize_frames
+from taksie_learning.text import MiniLMText
+
+from .core import SamplingConfig, SubgoalPlanner
+from .data import history_batch, keyframe_pairs
+from .model import load_generator
+from .sampling import make_scheduler, negative_prompt, sample
+from .train import prepare
+
+LEFT_RIGHT = (('move the sliding door to the left', 'move the sliding door to the right'),
+              ('push the red block to the left', 'push the red block to the right'))
+
+
+def cosine_distance(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    a = a / np.linalg.norm(a, axis=-1, keepdims=True).clip(1e-12)
+    b = b / np.linalg.norm(b, axis=-1, keepdims=True).clip(1e-12)
+    return 1.0 - (a * b).sum(-1)
+
+
+def psnr(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    mse = ((a.astype(np.float64) - b.astype(np.float64)) ** 2).reshape(len(a), -1).mean(1)
+    return 10 * np.log10(255.0 ** 2 / np.maximum(mse, 1e-10))
+
+
+def mean_ci(values) -> dict:
+    """Mean and the half-width of its 95 % normal interval."""
+    v = np.asarray(values, np.float64)
+    half = 1.96 * v.std(ddof=1) / np.sqrt(len(v)) if len(v) > 1 else float('nan')
+    return {'mean': float(v.mean()), 'ci95': float(half), 'n': int(len(v))}
+
+
+def fixed_history(current: int, interval: int) -> tuple:
+    """The generation points a subgoal-every-`interval`-steps loop has passed at frame `current`."""
+    return tuple(range(0, current, interval)) + (current,)
+
+
+def generate(model, data, pairs, text, *, steps: int, seed: int, batch: int = 16) -> np.ndarray:
+    """Subgoals for `pairs` (with their `history`) as the node makes them, batched."""
+    scheduler = make_scheduler(model.config)
+    out = []
+    for i in range(0, len(pairs), batch):
+        chunk = pairs[i:i + batch]
+        current = np.stack([data.frames[p.episode][p.current] for p in chunk])
+        instr = [data.instructions[p.episode] for p in chunk]
+        tokens, mask = text.encode(instr)
+        neg_tokens, neg_mask = text.encode([negative_prompt(s) for s in instr])
+        h, n = history_batch(data.features, chunk, model.config.max_history)
+        out.append(sample(model, scheduler, current, tokens, mask, neg_tokens, neg_mask,
+                          torch.as_tensor(h), torch.as_tensor(n), steps=steps, seed=seed + i).numpy())
+    return np.concatenate(out)
+
+
+def label(img: np.ndarray, text: str, scale: int) -> np.ndarray:
+    big = Image.fromarray(img).resize((img.shape[1] * scale, img.shape[0] * scale), Image.NEAREST)
+    ImageDraw.Draw(big).text((3, 2), text, fill=(255, 255, 0))
+    return np.asarray(big)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
+    episodes.add_arguments(ap)
+    ap.add_argument('--encoder', type=Path, default=Path('checkpoints/representation'))
+    ap.add_argument('--generator', type=Path, default=Path('checkpoints/generator'))
+    ap.add_argument('--baseline', type=Path, default=None, help='the fixed-interval model (train --interval)')
+    ap.add_argument('--interval', type=int, default=20, help="the baseline's subgoal interval (steps)")
+    ap.add_argument('--steps', type=int, default=SamplingConfig.steps, help='DDIM steps')
+    ap.add_argument('--seed', type=int, default=0)
+    ap.add_argument('--out', type=Path, default=Path('out/generator_quality'))
+    args = ap.parse_args(argv)
+    try:
+        encoder = representation.load_encoder(args.encoder)
+        model = load_generator(args.generator)
+        baseline = load_generator(args.baseline) if args.baseline else None
+        _, held_out = episodes.from_arguments(args, log=lambda m: print(m, file=sys.stderr))
+    except (episodes.EpisodeError, CheckpointError, ValueError, OSError) as err:
+        ap.exit(1, f'quality: error: {err}\n')
+    if not held_out:
+        ap.exit(1, 'quality: error: no held-out demos (raise --val-fraction)\n')
+    text = MiniLMText()
+    data = prepare(held_out, encoder, text, model.config.image_size)
+    pairs = keyframe_pairs(data.keys)
+    truth = np.stack([data.frames[p.episode][p.target] for p in pairs])
+    current = np.stack([data.frames[p.episode][p.current] for p in pairs])
+    made = {'copy current frame': current,
+            'TaKSIE (progress keyframes)': generate(model, data, pairs, text, steps=args.steps, seed=args.seed)}
+    if baseline is not None:
+        fixed_pairs = [type(p)(p.episode, p.current, p.target, fixed_history(p.current, args.interval))
+                       for p in pairs]
+        made[f'fixed interval {args.interval} (SuSIE-style)'] = generate(
+            baseline, data, fixed_pairs, text, steps=args.steps, seed=args.seed)
+    truth_emb = encoder.embed(truth)
+    rows = {}
+    for name, images in made.items():
+        rows[name] = {'m_distance': mean_ci(cosine_distance(encoder.embed(images), truth_emb)),
+                      'psnr_db': mean_ci(psnr(images, truth))}
+
+    # latency of one subgoal at the node's defaults (the planner the node runs)
+    planner = SubgoalPlanner(model, encoder, text, SamplingConfig(steps=args.steps))
+    planner.begin(held_out[0].instruction)
+    times = []
+    for k in range(6):
+        start = time.perf_counter()
+        planner.next(held_out[0].frames[min(k, len(held_out[0]) - 1)])
+        times.append(time.perf_counter() - start)
+    latency = {'median_s': statistics.median(times[1:]), 'max_s': max(times[1:]), 'runs': len(times) - 1,
+               'threads': torch.get_num_threads()}
+
+    # left / right from the same frames: distance between the two commands' subgoals vs two seeds
+    lr_rows, lr_images = [], []
+    for ep in held_out[:4]:
+        frame = ep.frames[0]
+        for left, right in LEFT_RIGHT:
+            outs = []
+            for command, seed in ((left, 0), (right, 0), (left, 1)):
+                p = SubgoalPlanner(model, encoder, text, SamplingConfig(steps=args.steps, seed=seed))
+                p.begin(command)
+                outs.append(p.next(frame).image)
+            emb = encoder.embed(np.stack(outs))
+            lr_rows.append({'left_vs_right': float(cosine_distance(emb[0], emb[1])),
+                            'left_seed0_vs_seed1': float(cosine_distance(emb[0], emb[2]))})
+            if len(lr_images) < 4:
+                small = resize_frames(frame[None], model.config.image_size)[0]
+                lr_images.append([label(small, 'current', 3), label(outs[0], left.split()[-1], 3),
+                                  label(outs[1], right.split()[-1], 3)])
+    lr = {'pairs': len(lr_rows),
+          'left_vs_right': mean_ci([r['left_vs_right'] for r in lr_rows]),
+          'same_command_other_seed': mean_ci([r['left_seed0_vs_seed1'] for r in lr_rows]),
+          'commands': [list(c) for c in LEFT_RIGHT]}
+
+    args.out.mkdir(parents=True, exist_ok=True)
+    result = {'held_out_demos': len(held_out), 'pairs': len(pairs), 'steps': args.steps,
+              'generator': str(args.generator), 'baseline': str(args.baseline) if args.baseline else None,
+              'methods': rows, 'latency': latency, 'left_right': lr}
+    (args.out / 'quality.json').write_text(json.dumps(result, indent=1) + '\n')
+    lines = [f'Held-out demos: {len(held_out)}, keyframe pairs: {len(pairs)}, {args.steps} DDIM steps.', '',
+             '| subgoal | M cosine distance to truth (lower is better) | PSNR to truth (dB) |',
+             '|---|---|---|']
+    for name, r in rows.items():
+        d, q = r['m_distance'], r['psnr_db']
+        lines.append(f'| {name} | {d["mean"]:.3f} ± {d["ci95"]:.3f} | {q["mean"]:.2f} ± {q["ci95"]:.2f} |')
+    lines += ['', f'One subgoal at the defaults: median {latency["median_s"]:.2f} s, max {latency["max_s"]:.2f} s '
+              f'({latency["runs"]} runs, {latency["threads"]} threads).', '',
+              f'Left vs right from the same frame ({lr["pairs"]} frame/command pairs): M distance '
+              f'{lr["left_vs_right"]["mean"]:.3f} ± {lr["left_vs_right"]["ci95"]:.3f}; same command, '
+              f'another seed: {lr["same_command_other_seed"]["mean"]:.3f} ± '
+              f'{lr["same_command_other_seed"]["ci95"]:.3f}.']
+    (args.out / 'quality.md').write_text('\n'.join(lines) + '\n')
+
+    # grid: one row per task (first pair of each held-out task), up to 8 rows
+    seen, rows_img = set(), []
+    names = list(made)
+    for i, p in enumerate(pairs):
+        task = held_out[p.episode].metadata.get('task', held_out[p.episode].instruction)
+        if task in seen or len(rows_img) >= 8:
+            continue
+        seen.add(task)
+        cells = [label(current[i], task[:18], 3)]
+        cells += [label(made[n][i], n.split()[0], 3) for n in names[1:]]
+        cells.append(label(truth[i], 'truth', 3))
+        rows_img.append(np.concatenate(cells, axis=1))
+    Image.fromarray(np.concatenate(rows_img, axis=0)).save(args.out / 'grid.png')
+    Image.fromarray(np.concatenate([np.concatenate(r, axis=1) for r in lr_images], axis=0)).save(
+        args.out / 'left_right.png')
+    print('\n'.join(lines))
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

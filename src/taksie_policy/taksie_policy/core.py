@@ -1,0 +1,125 @@
+"""The policy's run-time loop, ROS-free: chunk averaging and the safety filter.
+
+Every control step the model predicts a chunk of `C` actions for steps t .. t+C-1; the action
+executed at t is the mean of every buffered prediction for t (up to C), the gripper its sign
+(ALGORITHM.md). The safety filter turns that action into a pose target the arm may take:
+non-finite or absurd actions are refused (the caller holds), the step is capped in translation
+and rotation, and the target is kept inside the workspace box.
+"""
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from taksie_common import geometry
+from taksie_learning.images import resize_frames
+
+from .model import DiffusionPolicy, images_to_input, inference_scheduler
+
+
+class ChunkBuffer:
+    """Predictions of overlapping chunks; :meth:`action` averages those that cover a step."""
+
+    def __init__(self, chunk: int) -> None:
+        self.chunk = chunk
+        self._chunks: deque = deque(maxlen=chunk)  # (first step, (C, 7) actions)
+
+    def clear(self) -> None:
+        self._chunks.clear()
+
+    def add(self, step: int, actions: np.ndarray) -> None:
+        actions = np.asarray(actions, np.float64)
+        if actions.shape != (self.chunk, 7):
+            raise ValueError(f'a chunk is ({self.chunk}, 7), got {actions.shape}')
+        self._chunks.append((int(step), actions))
+
+    def action(self, step: int) -> np.ndarray | None:
+        """Mean of the buffered predictions for ``step`` (gripper: sign of the mean), or None."""
+        hits = [a[step - s] for s, a in self._chunks if 0 <= step - s < self.chunk]
+        if not hits:
+            return None
+        mean = np.mean(hits, axis=0)
+        mean[6] = 1.0 if mean[6] >= 0 else -1.0
+        return mean
+
+
+@dataclass(frozen=True)
+class SafetyConfig:
+    # Demos move at most 0.014 m and 0.069 rad per 15 Hz step (p99 0.011 m, 0.063 rad).
+    max_step: float = 0.015  # m per control step (0.225 m/s at 15 Hz; the bridge caps 0.25 m/s)
+    max_rotation: float = 0.06  # rad per control step (0.9 rad/s at 15 Hz; the bridge caps 1.0)
+    absurd_step: float = 0.1  # m: an action this large is a model failure, never clamped into motion
+    # The desk's reach in the base frame: demos span x 0.20..0.72, y -0.47..0.52, z -0.13..0.21 m.
+    workspace_min: tuple[float, float, float] = (0.15, -0.6, -0.16)
+    workspace_max: tuple[float, float, float] = (0.8, 0.6, 0.35)
+
+    def __post_init__(self) -> None:
+        if not 0 < self.max_step < self.absurd_step:
+            raise ValueError(f'max_step: need 0 < max_step < absurd_step, got {self.max_step}, {self.absurd_step}')
+        if not 0 < self.max_rotation <= np.pi:
+            raise ValueError(f'max_rotation: must lie in (0, pi], got {self.max_rotation}')
+        lo, hi = np.asarray(self.workspace_min), np.asarray(self.workspace_max)
+        if lo.shape != (3,) or hi.shape != (3,) or not np.all(lo < hi):
+            raise ValueError(f'workspace: need three mins below three maxes, got {self.workspace_min}, '
+                             f'{self.workspace_max}')
+
+
+class UnsafeAction(ValueError):
+    """The model produced an action the arm must not get (non-finite or absurd)."""
+
+
+def safe_target(action: np.ndarray, pos: np.ndarray, quat: np.ndarray, cfg: SafetyConfig) -> tuple:
+    """(target position, target quaternion, gripper +-1, clamped?) from a pose-change action
+    applied to the measured pose; raises :class:`UnsafeAction`."""
+    action = np.asarray(action, np.float64)
+    if action.shape != (7,) or not np.all(np.isfinite(action)):
+        raise UnsafeAction(f'action is not 7 finite numbers: {action}')
+    dpos, drot = action[:3], action[3:6]
+    if np.linalg.norm(dpos) > cfg.absurd_step or np.linalg.norm(drot) > np.pi:
+        raise UnsafeAction(f'action moves {np.linalg.norm(dpos):.3f} m / {np.linalg.norm(drot):.3f} rad '
+                           f'in one step')
+    clamped = False
+    n = np.linalg.norm(dpos)
+    if n > cfg.max_step:
+        dpos, clamped = dpos * (cfg.max_step / n), True
+    angle = np.linalg.norm(drot)
+    if angle > cfg.max_rotation:
+        drot, clamped = drot * (cfg.max_rotation / angle), True
+    target = pos + dpos
+    boxed = np.clip(target, cfg.workspace_min, cfg.workspace_max)
+    clamped |= bool(np.any(boxed != target))
+    q = geometry.normalize(geometry.mul(geometry.from_rotvec(drot), quat))
+    return boxed, q, (1.0 if action[6] >= 0 else -1.0), clamped
+
+
+class PolicyRunner:
+    """The model with its chunk buffer: ``act(frame, goal_or_text)`` once per control step."""
+
+    def __init__(self, model: DiffusionPolicy, *, seed: int = 0) -> None:
+        self.model = model.eval()
+        self.scheduler = inference_scheduler(model.config)
+        self.buffer = ChunkBuffer(model.config.chunk)
+        self.generator = torch.Generator().manual_seed(seed)
+        self.step = 0
+
+    def reset(self) -> None:
+        """Forget buffered predictions (a new goal, or after a hold)."""
+        self.buffer.clear()
+
+    def prepare(self, image: np.ndarray) -> torch.Tensor:
+        s = self.model.config.image_size
+        return images_to_input(resize_frames(np.asarray(image)[None], s))
+
+    def act(self, frame: np.ndarray, goal: np.ndarray | None = None, text: np.ndarray | None = None) -> np.ndarray:
+        """The action ``(7,)`` for this step; advances the step counter."""
+        with torch.no_grad():
+            obs = self.model.encode(self.prepare(frame), None if goal is None else self.prepare(goal),
+                                    None if text is None else torch.as_tensor(text, dtype=torch.float32)[None])
+            chunk = self.model.act(obs, generator=self.generator, scheduler=self.scheduler)[0].numpy()
+        self.buffer.add(self.step, chunk)
+        action = self.buffer.action(self.step)
+        self.step += 1
+        return action

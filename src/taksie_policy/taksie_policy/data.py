@@ -1,0 +1,85 @@
+"""Goal-conditioned behaviour-cloning samples from episodes, ROS-free.
+
+Each episode is extended by `k_delta` copies of its final frame whose actions hold still with the
+final gripper command (ALGORITHM.md: "repeat the final state k_delta times"), so the policy learns
+to stop at its goal. A sample is a start frame `i`, a window `k` in [k_min, k_max], the goal frame
+`min(i + k, T' - 1)` of the extended episode (length T'), and the action chunk `a[i : i + chunk]`,
+padded past the end with the holding action.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from torch.nn import functional as F
+
+
+@dataclass(frozen=True)
+class WindowConfig:
+    k_min: int = 8  # CALVIN 8..20 (ALGORITHM.md)
+    k_max: int = 20
+    k_delta: int = 4
+    chunk: int = 4
+
+    def __post_init__(self) -> None:
+        if not 1 <= self.k_min <= self.k_max:
+            raise ValueError(f'k_min, k_max: need 1 <= k_min <= k_max, got {self.k_min}, {self.k_max}')
+        if self.k_delta < 0:
+            raise ValueError(f'k_delta: must be >= 0, got {self.k_delta}')
+        if self.chunk < 1:
+            raise ValueError(f'chunk: must be >= 1, got {self.chunk}')
+
+
+def extend(frames: np.ndarray, actions: np.ndarray, k_delta: int) -> tuple[np.ndarray, np.ndarray]:
+    """Frames ``(T, ...)`` and actions ``(T-1, 7)`` -> ``(T + k_delta, ...)`` frames and
+    ``(T + k_delta, 7)`` actions: the last frame repeated, and one holding action (zero motion,
+    the final gripper command) for every frame from the last on."""
+    if len(actions) != len(frames) - 1:
+        raise ValueError(f'{len(frames)} frames need {len(frames) - 1} actions, got {len(actions)}')
+    grip = actions[-1, 6] if len(actions) else 1.0
+    hold = np.zeros((k_delta + 1, 7), np.float32)
+    hold[:, 6] = grip
+    frames = np.concatenate([frames, np.repeat(frames[-1:], k_delta, axis=0)])
+    return frames, np.concatenate([actions.astype(np.float32), hold])
+
+
+def sample_windows(lengths: list[int], n: int, cfg: WindowConfig, rng: np.random.Generator) -> np.ndarray:
+    """``(n, 3)`` int rows (episode, start, goal) over extended episodes of ``lengths`` (T')."""
+    lengths = np.asarray(lengths)
+    ep = rng.integers(len(lengths), size=n)
+    start = (rng.random(n) * lengths[ep]).astype(np.int64)
+    k = rng.integers(cfg.k_min, cfg.k_max + 1, size=n)
+    goal = np.minimum(start + k, lengths[ep] - 1)
+    return np.stack([ep, start, goal], axis=1)
+
+
+def chunks(actions: np.ndarray, start: int, size: int) -> np.ndarray:
+    """``actions[start : start + size]`` of an extended episode, padded with its last (holding) row."""
+    idx = np.minimum(np.arange(start, start + size), len(actions) - 1)
+    return actions[idx]
+
+
+def augment(frames: torch.Tensor, goals: torch.Tensor | None, generator: torch.Generator,
+            *, scale: tuple[float, float] = (0.8, 1.0), jitter: float = 0.2) -> tuple:
+    """The same random resized crop and colour jitter on each observation and its goal.
+
+    ``frames``/``goals`` float ``(B, 3, S, S)`` in [0, 1]; crops keep the aspect ratio.
+    """
+    b, _, s, _ = frames.shape
+    area = torch.empty(b).uniform_(*scale, generator=generator)
+    side = area.sqrt()
+    cx = (torch.rand(b, generator=generator) * 2 - 1) * (1 - side)
+    cy = (torch.rand(b, generator=generator) * 2 - 1) * (1 - side)
+    theta = torch.zeros(b, 2, 3)
+    theta[:, 0, 0], theta[:, 1, 1], theta[:, 0, 2], theta[:, 1, 2] = side, side, cx, cy
+    grid = F.affine_grid(theta, [b, 3, s, s], align_corners=False)
+    bright = 1 + (torch.rand(b, 1, 1, 1, generator=generator) * 2 - 1) * jitter
+    contrast = 1 + (torch.rand(b, 1, 1, 1, generator=generator) * 2 - 1) * jitter
+
+    def apply(x: torch.Tensor) -> torch.Tensor:
+        x = F.grid_sample(x, grid, mode='bilinear', padding_mode='border', align_corners=False)
+        mean = x.mean(dim=(1, 2, 3), keepdim=True)
+        return ((x - mean) * contrast + mean * bright).clamp(0, 1).contiguous()
+
+    return apply(frames), (apply(goals) if goals is not None else None)

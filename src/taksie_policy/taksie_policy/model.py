@@ -1,0 +1,222 @@
+"""The goal-conditioned diffusion policy (D-GCBC) and its language-conditioned twin (D-LCBC).
+
+Shapes: ``B`` batch, ``S`` image size, ``C = chunk`` actions of ``A = 7`` numbers each
+(TCP position change 3 m, rotation change 3 rad as a rotation vector, gripper +1 open / -1 close;
+`taksie_learning.episodes`).
+
+- Observation: the current frame, the goal image (``goal='image'``) stacked on channels, and two
+  coordinate channels (as the release) -> a conv encoder (stride-2 conv + GroupNorm + SiLU per
+  level) -> flatten -> Linear -> ``embed_dim``. With ``goal='language'`` the encoder sees only the
+  frame and the instruction's pooled sentence embedding (``text_dim``) is projected and added.
+- Diffusion head: 3 residual MLP blocks of ``hidden`` units over (sinusoidal time embedding,
+  observation embedding, noisy normalised action chunk) -> the noise of the chunk (DDPM training,
+  DDIM sampling with diffusers' schedulers).
+- Normalisation: motion dimensions by the training set's mean / std, stored as buffers inside the
+  checkpoint; the gripper stays in {-1, +1}.
+"""
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import ClassVar
+
+import numpy as np
+import torch
+from diffusers import DDIMScheduler, DDPMScheduler
+from torch import nn
+from torch.nn import functional as F
+
+from taksie_learning import checkpoint
+
+GOALS = ('image', 'language')
+ACTION_DIM = 7
+
+
+@dataclass(frozen=True)
+class PolicyConfig:
+    """Everything :class:`DiffusionPolicy` is built from (saved as the checkpoint's config.json)."""
+
+    KIND: ClassVar[str] = 'taksie_policy.diffusion_policy'
+    VERSION: ClassVar[int] = 1
+
+    goal: str = 'image'  # 'image': D-GCBC (TaKSIE's policy); 'language': D-LCBC baseline
+    image_size: int = 64
+    channels: tuple[int, ...] = (32, 64, 128, 256)  # one stride-2 conv level each
+    groups: int = 8  # GroupNorm groups
+    embed_dim: int = 256
+    text_dim: int = 384  # pooled sentence embedding (MiniLM-L6), language goals only
+    chunk: int = 4  # actions predicted per step
+    hidden: int = 256
+    blocks: int = 3
+    time_dim: int = 64
+    num_train_timesteps: int = 100
+    inference_steps: int = 10
+
+    def __post_init__(self) -> None:
+        if self.goal not in GOALS:
+            raise ValueError(f'goal: {self.goal!r} is not one of {GOALS}')
+        for name in ('image_size', 'groups', 'embed_dim', 'text_dim', 'chunk', 'hidden', 'blocks',
+                     'time_dim', 'num_train_timesteps', 'inference_steps'):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ValueError(f'{name}: must be a positive int, got {value!r}')
+        if not self.channels or any(ch < 1 or ch % self.groups for ch in self.channels):
+            raise ValueError(f'channels: {self.channels} must be positive multiples of groups {self.groups}')
+        if self.image_size % 2 ** len(self.channels):
+            raise ValueError(f'image_size: {self.image_size} is not divisible by 2^{len(self.channels)}')
+        if self.inference_steps > self.num_train_timesteps:
+            raise ValueError(f'inference_steps: {self.inference_steps} exceeds num_train_timesteps '
+                             f'{self.num_train_timesteps}')
+        if self.time_dim % 2:
+            raise ValueError(f'time_dim: must be even, got {self.time_dim}')
+
+    @property
+    def in_channels(self) -> int:
+        return (6 if self.goal == 'image' else 3) + 2
+
+
+def sinusoidal(t: torch.Tensor, dim: int) -> torch.Tensor:
+    half = dim // 2
+    freqs = torch.exp(-math.log(10000.0) * torch.arange(half, device=t.device) / half)
+    angles = t.float()[:, None] * freqs[None]
+    return torch.cat([angles.sin(), angles.cos()], dim=-1)
+
+
+class ResidualBlock(nn.Module):
+    def __init__(self, width: int) -> None:
+        super().__init__()
+        self.net = nn.Sequential(nn.LayerNorm(width), nn.Linear(width, width), nn.SiLU(),
+                                 nn.Linear(width, width))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return x + self.net(x)
+
+
+class DiffusionPolicy(nn.Module):
+    """``forward(noisy_chunk (B, C*A), t (B,), obs_embedding (B, E)) -> noise (B, C*A)``;
+    :meth:`encode` makes the observation embedding, :meth:`act` samples whole chunks."""
+
+    def __init__(self, config: PolicyConfig) -> None:
+        super().__init__()
+        self.config = c = config
+        layers, cin = [], c.in_channels
+        for ch in c.channels:
+            layers += [nn.Conv2d(cin, ch, 3, stride=2, padding=1), nn.GroupNorm(c.groups, ch), nn.SiLU()]
+            cin = ch
+        self.encoder = nn.Sequential(*layers, nn.Flatten())
+        side = c.image_size // 2 ** len(c.channels)
+        self.project = nn.Linear(cin * side * side, c.embed_dim)
+        self.text = nn.Linear(c.text_dim, c.embed_dim) if c.goal == 'language' else None
+        width = c.chunk * ACTION_DIM
+        self.time = nn.Sequential(nn.Linear(c.time_dim, c.hidden), nn.SiLU())
+        self.inp = nn.Linear(width + c.embed_dim + c.hidden, c.hidden)
+        self.blocks = nn.Sequential(*[ResidualBlock(c.hidden) for _ in range(c.blocks)])
+        self.out = nn.Sequential(nn.LayerNorm(c.hidden), nn.Linear(c.hidden, width))
+        self.register_buffer('action_mean', torch.zeros(ACTION_DIM))
+        self.register_buffer('action_std', torch.ones(ACTION_DIM))
+        ys, xs = torch.meshgrid(torch.linspace(-1, 1, c.image_size), torch.linspace(-1, 1, c.image_size),
+                                indexing='ij')
+        self.register_buffer('coords', torch.stack([xs, ys])[None], persistent=False)
+
+    # --- normalisation -------------------------------------------------------------------------
+    def set_statistics(self, actions: np.ndarray) -> None:
+        """Mean / std of the motion dimensions of ``actions (N, 7)``; the gripper is left as is."""
+        a = torch.as_tensor(np.asarray(actions, np.float32))
+        mean, std = a.mean(0), a.std(0).clamp_min(1e-6)
+        mean[-1], std[-1] = 0.0, 1.0
+        self.action_mean.copy_(mean)
+        self.action_std.copy_(std)
+
+    def normalise(self, actions: torch.Tensor) -> torch.Tensor:
+        return (actions - self.action_mean) / self.action_std
+
+    def denormalise(self, actions: torch.Tensor) -> torch.Tensor:
+        return actions * self.action_std + self.action_mean
+
+    # --- networks -------------------------------------------------------------------------------
+    def encode(self, frame: torch.Tensor, goal: torch.Tensor | None = None,
+               text: torch.Tensor | None = None) -> torch.Tensor:
+        """Images float ``(B, 3, S, S)`` in [0, 1] (goal for image goals, text ``(B, text_dim)``
+        for language goals) -> ``(B, embed_dim)``."""
+        c = self.config
+        expect = (3, c.image_size, c.image_size)
+        if frame.dim() != 4 or tuple(frame.shape[1:]) != expect:
+            raise ValueError(f'frame has shape {tuple(frame.shape)}, expected (B, *{expect})')
+        parts = [frame]
+        if c.goal == 'image':
+            if goal is None or tuple(goal.shape) != tuple(frame.shape):
+                raise ValueError(f'goal image must have the shape of the frame {tuple(frame.shape)}, '
+                                 f'got {None if goal is None else tuple(goal.shape)}')
+            parts.append(goal)
+        parts.append(self.coords.expand(frame.shape[0], -1, -1, -1))
+        z = self.project(self.encoder(torch.cat(parts, dim=1) * 2 - 1))
+        if c.goal == 'language':
+            if text is None or tuple(text.shape) != (frame.shape[0], c.text_dim):
+                raise ValueError(f'text must be ({frame.shape[0]}, {c.text_dim}), '
+                                 f'got {None if text is None else tuple(text.shape)}')
+            z = z + self.text(text)
+        return z
+
+    def forward(self, noisy: torch.Tensor, t: torch.Tensor, obs: torch.Tensor) -> torch.Tensor:
+        h = torch.cat([noisy, obs, self.time(sinusoidal(t, self.config.time_dim))], dim=-1)
+        return self.out(self.blocks(self.inp(h)))
+
+    @torch.no_grad()
+    def act(self, obs: torch.Tensor, *, generator: torch.Generator | None = None,
+            scheduler: DDIMScheduler | None = None) -> torch.Tensor:
+        """Sample chunks ``(B, C, 7)`` in real units from observation embeddings ``(B, E)``."""
+        c = self.config
+        scheduler = scheduler or inference_scheduler(c)
+        scheduler.set_timesteps(c.inference_steps)
+        x = torch.randn((obs.shape[0], c.chunk * ACTION_DIM), generator=generator).to(obs)
+        for t in scheduler.timesteps:
+            eps = self(x, t.expand(obs.shape[0]).to(obs.device), obs)
+            x = scheduler.step(eps, t, x, eta=0.0, return_dict=False)[0]
+        return self.denormalise(x.view(-1, c.chunk, ACTION_DIM))
+
+
+def training_scheduler(config: PolicyConfig) -> DDPMScheduler:
+    """DDPM with a cosine schedule (ALGORITHM.md), eps prediction."""
+    return DDPMScheduler(num_train_timesteps=config.num_train_timesteps, beta_schedule='squaredcos_cap_v2',
+                         clip_sample=False, prediction_type='epsilon')
+
+
+def inference_scheduler(config: PolicyConfig) -> DDIMScheduler:
+    """DDIM over the training schedule: ``config.inference_steps`` deterministic steps."""
+    return DDIMScheduler(num_train_timesteps=config.num_train_timesteps, beta_schedule='squaredcos_cap_v2',
+                         clip_sample=False, prediction_type='epsilon', set_alpha_to_one=True,
+                         timestep_spacing='trailing')
+
+
+def diffusion_loss(model: DiffusionPolicy, scheduler: DDPMScheduler, obs: torch.Tensor,
+                   actions: torch.Tensor, *, generator: torch.Generator | None = None) -> torch.Tensor:
+    """Noise MSE on action chunks ``(B, C, 7)`` in real units (normalised inside)."""
+    x0 = model.normalise(actions).flatten(1)
+    noise = torch.randn(x0.shape, generator=generator).to(x0)
+    t = torch.randint(0, scheduler.config.num_train_timesteps, (x0.shape[0],), generator=generator).to(x0.device)
+    return F.mse_loss(model(scheduler.add_noise(x0, noise, t), t, obs), noise)
+
+
+def images_to_input(images) -> torch.Tensor:
+    """uint8 ``(B, S, S, 3)`` -> float ``(B, 3, S, S)`` in [0, 1]."""
+    x = torch.as_tensor(images)
+    if x.dtype != torch.uint8 or x.dim() != 4 or x.shape[-1] != 3:
+        raise ValueError(f'images must be uint8 (B, H, W, 3), got {x.dtype} {tuple(x.shape)}')
+    return x.permute(0, 3, 1, 2).float().div(255.0).contiguous()
+
+
+def build_policy(config: PolicyConfig) -> DiffusionPolicy:
+    return DiffusionPolicy(config)
+
+
+def save_policy(directory: str | os.PathLike[str], model: DiffusionPolicy) -> Path:
+    """Write ``model`` as a checkpoint directory (config.json + model.safetensors)."""
+    return checkpoint.save(directory, model.config, model)
+
+
+def load_policy(directory: str | os.PathLike[str]) -> DiffusionPolicy:
+    """Read a directory written by :func:`save_policy`; the model is in eval mode."""
+    _, model = checkpoint.load(directory, PolicyConfig, build_policy)
+    return model

@@ -1,0 +1,216 @@
+"""`ros2 run taksie_policy node`: the goal-conditioned policy streaming arm commands.
+
+Subscribes the camera (`image_topic`, newest frame), `/joint_states`, the broadcaster's
+`current_pose` (best-effort, as the real broadcaster publishes it), the subgoal in force
+(`/taksie/subgoal`, latched), the command (`/taksie/command`, for language-conditioned
+checkpoints) and the e-stop (`/taksie/estop`, latched Bool). At `control_rate` it predicts an
+action chunk, averages the buffered chunks for this step, passes the result through the safety
+filter (per-step caps, workspace box, non-finite or absurd actions refused) and publishes a pose
+target on `/target_pose` (`command_mode` pose, CRISP) or a twist on
+`/servo_node/delta_twist_cmds` (twist, MoveIt Servo), and a width on
+`/franka_gripper/width_command` when the gripper command changes.
+
+It holds the arm at rest, sending one hold command (the measured pose as target, or a zero twist)
+and then nothing, whenever: there is no subgoal yet; the camera, joint states or pose are older
+than `input_timeout`; the e-stop is engaged (at once, from the e-stop callback); or the model
+produced an unsafe action.
+"""
+from __future__ import annotations
+
+import numpy as np
+from geometry_msgs.msg import PoseStamped, TwistStamped
+from rclpy.node import Node
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import Image, JointState
+from std_msgs.msg import Bool, Float64, String
+
+from taksie_common import contract as c
+from taksie_common import convert, fr3, geometry
+from taksie_common.qos import profile
+from taksie_common.ros import float_param, int_param, spin, text_param
+
+from .core import PolicyRunner, SafetyConfig, UnsafeAction, safe_target
+from .model import load_policy
+
+_SAFE = SafetyConfig()
+PARAMETERS = {
+    'checkpoint': ('checkpoints/policy', text_param('policy checkpoint directory')),
+    'control_rate': (15.0, float_param(1.0, 1000.0, 'commands per second (Hz); the policy was trained at 15')),
+    'command_mode': ('pose', text_param('pose: /target_pose targets (CRISP); twist: Servo twists')),
+    'input_timeout': (0.5, float_param(0.01, 10.0, 'camera / joint state / pose older than this holds the arm (s)')),
+    'max_step': (_SAFE.max_step, float_param(0.0001, 0.1, 'translation cap per control step (m)')),
+    'max_rotation': (_SAFE.max_rotation, float_param(0.0001, 1.0, 'rotation cap per control step (rad)')),
+    'workspace_min': (list(_SAFE.workspace_min), text_param('workspace box minimum x y z (m, base frame)')),
+    'workspace_max': (list(_SAFE.workspace_max), text_param('workspace box maximum x y z (m, base frame)')),
+    'text_encoder': ('', text_param('language checkpoints: CLIP text encoder dir; empty for MiniLM')),
+    'image_topic': (c.CAMERA_IMAGE.topic, text_param('camera image topic')),
+    'frame_id': ('base', text_param('frame of the commands')),
+    'seed': (0, int_param(0, 2 ** 31 - 1, 'seed of the sampling noise')),
+}
+
+
+class PolicyNode(Node):
+    def __init__(self, **kwargs):
+        super().__init__('policy', **kwargs)
+        for name, (default, descriptor) in PARAMETERS.items():
+            self.declare_parameter(name, default, descriptor)
+        p = {name: self.get_parameter(name).value for name in PARAMETERS}
+        if p['command_mode'] not in ('pose', 'twist'):
+            raise ValueError(f"command_mode: 'pose' or 'twist', got {p['command_mode']!r}")
+        self.safety = SafetyConfig(max_step=p['max_step'], max_rotation=p['max_rotation'],
+                                   workspace_min=tuple(p['workspace_min']), workspace_max=tuple(p['workspace_max']))
+        self.runner = PolicyRunner(load_policy(p['checkpoint']), seed=p['seed'])
+        self.language = self.runner.model.config.goal == 'language'
+        self.text = None
+        if self.language:
+            from taksie_learning.text import CLIPText, MiniLMText
+            self.text = CLIPText(p['text_encoder']) if p['text_encoder'] else MiniLMText()
+        self.mode, self.rate, self.timeout, self.frame_id = (p['command_mode'], p['control_rate'],
+                                                             p['input_timeout'], p['frame_id'])
+        self.frame = self.goal = self.instruction = self.instruction_embedding = self.pose = None
+        self.seen = {'camera': None, 'joint_states': None, 'pose': None}  # receive times (s)
+        self.estop = False
+        self.streaming = False
+        self.gripper = None  # last gripper command sent (+1 / -1)
+        self.hold_reason = 'starting'
+        self.stats = {'commands': 0, 'holds': 0, 'clamped': 0, 'refused': 0}
+        if self.mode == 'pose':
+            self.pub_cmd = self.create_publisher(PoseStamped, c.TARGET_POSE.topic, profile(c.TARGET_POSE))
+        else:
+            self.pub_cmd = self.create_publisher(TwistStamped, c.SERVO_TWIST.topic, profile(c.SERVO_TWIST))
+        self.pub_gripper = self.create_publisher(Float64, c.GRIPPER_WIDTH.topic, profile(c.GRIPPER_WIDTH))
+        self.create_subscription(Image, p['image_topic'], self._on_frame,
+                                 QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT))
+        self.create_subscription(JointState, c.JOINT_STATES.topic, self._on_joints, profile(c.JOINT_STATES))
+        self.create_subscription(PoseStamped, c.CURRENT_POSE.topic, self._on_pose, profile(c.CURRENT_POSE))
+        self.create_subscription(Image, c.SUBGOAL.topic, self._on_subgoal, profile(c.SUBGOAL))
+        self.create_subscription(String, c.COMMAND.topic, self._on_command, profile(c.COMMAND))
+        self.create_subscription(Bool, c.ESTOP.topic, self._on_estop, profile(c.ESTOP))
+        self.timer = self.create_timer(1.0 / self.rate, self._tick)
+        cfg = self.runner.model.config
+        self.get_logger().info(f'policy up: {cfg.goal}-conditioned, {cfg.image_size} px, {self.mode} commands '
+                               f'at {self.rate} Hz, caps {self.safety.max_step} m / {self.safety.max_rotation} rad')
+
+    def now(self) -> float:
+        return self.get_clock().now().nanoseconds * 1e-9
+
+    # --- inputs ---
+
+    def _on_frame(self, msg: Image) -> None:
+        try:
+            self.frame = convert.image_to_rgb(msg)
+        except convert.ImageError as err:
+            self.get_logger().error(f'camera frame rejected: {err}', throttle_duration_sec=1.0)
+            return
+        self.seen['camera'] = self.now()
+
+    def _on_joints(self, msg: JointState) -> None:
+        q = np.asarray(msg.position, np.float64)
+        if not q.size or not np.all(np.isfinite(q)):
+            self.get_logger().error(f'joint state rejected: positions {list(msg.position)}',
+                                    throttle_duration_sec=1.0)
+            return
+        self.seen['joint_states'] = self.now()
+
+    def _on_pose(self, msg: PoseStamped) -> None:
+        pos, quat = convert.pose_to_arrays(msg)
+        if not (np.all(np.isfinite(pos)) and np.all(np.isfinite(quat))) or abs(np.linalg.norm(quat) - 1) > 1e-3:
+            self.get_logger().error(f'pose rejected: {pos} {quat}', throttle_duration_sec=1.0)
+            return
+        self.pose = (pos, quat)
+        self.seen['pose'] = self.now()
+
+    def _on_subgoal(self, msg: Image) -> None:
+        try:
+            self.goal = convert.image_to_rgb(msg)
+        except convert.ImageError as err:
+            self.get_logger().error(f'subgoal rejected, keeping the previous one: {err}')
+
+    def _on_command(self, msg: String) -> None:
+        text = msg.data.strip()
+        if not text:
+            self.get_logger().error('empty command rejected')
+            return
+        self.instruction = text
+        if self.text is not None:
+            self.instruction_embedding = self.text.pooled([text])[0].numpy()
+
+    def _on_estop(self, msg: Bool) -> None:
+        engaged = bool(msg.data)
+        if engaged and not self.estop:
+            self.get_logger().warning('e-stop engaged: holding the arm')
+        elif self.estop and not engaged:
+            self.get_logger().info('e-stop released')
+        self.estop = engaged
+        if engaged:
+            self._hold('e-stop')
+
+    # --- the control step ---
+
+    def _why_hold(self) -> str | None:
+        if self.estop:
+            return 'e-stop'
+        if self.language and self.instruction is None:
+            return 'no command'
+        if not self.language and self.goal is None:
+            return 'no subgoal'
+        now = self.now()
+        for name, t in self.seen.items():
+            if t is None:
+                return f'no {name} yet'
+            if now - t > self.timeout:
+                return f'{name} stale ({now - t:.2f} s old)'
+        return None
+
+    def _hold(self, reason: str) -> None:
+        """Bring the arm to rest once, then stay silent."""
+        if reason != self.hold_reason:
+            self.get_logger().info(f'holding: {reason}')
+            self.hold_reason = reason
+        self.runner.reset()
+        if not self.streaming:
+            return
+        self.streaming = False
+        self.stats['holds'] += 1
+        stamp = self.now()
+        if self.mode == 'twist':
+            self.pub_cmd.publish(convert.twist_stamped(np.zeros(3), np.zeros(3), stamp, self.frame_id))
+        elif self.pose is not None:
+            self.pub_cmd.publish(convert.pose_stamped(self.pose[0], self.pose[1], stamp, self.frame_id))
+
+    def _tick(self) -> None:
+        reason = self._why_hold()
+        if reason is not None:
+            self._hold(reason)
+            return
+        goal = None if self.language else self.goal
+        text = self.instruction_embedding if self.language else None
+        pos, quat = self.pose
+        try:
+            action = self.runner.act(self.frame, goal, text)
+            target, tquat, grip, clamped = safe_target(action, pos, quat, self.safety)
+        except UnsafeAction as err:
+            self.stats['refused'] += 1
+            self.get_logger().error(f'unsafe model output refused: {err}', throttle_duration_sec=1.0)
+            self._hold('unsafe model output')
+            return
+        if self.hold_reason is not None:
+            self.get_logger().info(f'streaming ({self.hold_reason} cleared)')
+            self.hold_reason = None
+        self.stats['clamped'] += clamped
+        stamp = self.now()
+        if self.mode == 'pose':
+            self.pub_cmd.publish(convert.pose_stamped(target, tquat, stamp, self.frame_id))
+        else:
+            drot = geometry.rotation_between(quat, tquat)
+            self.pub_cmd.publish(convert.twist_stamped((target - pos) * self.rate, drot * self.rate, stamp,
+                                                       self.frame_id))
+        if grip != self.gripper:
+            self.pub_gripper.publish(Float64(data=fr3.GRIPPER_MAX_WIDTH if grip > 0 else 0.0))
+            self.gripper = grip
+        self.streaming = True
+        self.stats['commands'] += 1
+
+
+def main(args=None) -> None:
+    spin(PolicyNode, args)

@@ -1,0 +1,231 @@
+"""`ros2 run taksie_policy train`: goal-conditioned behaviour cloning from bags.
+
+    train --bags bags/sim --out checkpoints/policy              # D-GCBC, TaKSIE's policy
+    train --bags bags/sim --out checkpoints/policy_lcbc --goal language   # D-LCBC baseline
+
+Windows of k in [k_min, k_max] steps with the goal at the window's end (the final state repeated
+k_delta times), the same crop and colour jitter on observation and goal, DDPM noise loss on
+action chunks, EMA weights (what --out holds: config.json + model.safetensors, the action
+statistics inside), and the noise loss on held-out demos (name-hash split) every --val-every
+steps. The raw weights, optimizer and run state live in --out/train; rerunning resumes.
+Writes --out/train/loss.png.
+"""
+from __future__ import annotations
+
+import argparse
+import copy
+import json
+import sys
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from taksie_learning import checkpoint, episodes
+from taksie_learning.checkpoint import CheckpointError
+from taksie_learning.images import resize_frames
+
+from .data import WindowConfig, augment, chunks, extend, sample_windows
+from .model import (PolicyConfig, build_policy, diffusion_loss, images_to_input, load_policy,
+                    save_policy, training_scheduler)
+
+STATE = 'train_state.json'
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    steps: int = 4000
+    batch: int = 64
+    lr: float = 3e-4
+    ema: float = 0.999
+    val_every: int = 250
+    val_windows: int = 256
+    checkpoint_every: int = 500
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        for name in ('steps', 'batch', 'val_every', 'val_windows', 'checkpoint_every'):
+            if getattr(self, name) < 1:
+                raise ValueError(f'{name} = {getattr(self, name)!r} must be at least 1')
+        if not 0.0 <= self.ema < 1.0:
+            raise ValueError(f'ema = {self.ema!r} must lie in [0, 1)')
+        if not self.lr > 0:
+            raise ValueError(f'lr = {self.lr!r} must be positive')
+
+
+@dataclass
+class Demos:
+    frames: list  # per episode uint8 (T', S, S, 3), extended
+    actions: list  # per episode float32 (T', 7), extended
+    text: list  # per episode (text_dim,) pooled instruction embedding, or None
+
+    @property
+    def lengths(self) -> list:
+        return [len(f) for f in self.frames]
+
+
+def prepare(eps: list, size: int, window: WindowConfig, text=None) -> Demos:
+    frames, actions, texts = [], [], []
+    pooled = text.pooled([ep.instruction for ep in eps]).numpy() if text is not None and eps else None
+    for i, ep in enumerate(eps):
+        f, a = extend(resize_frames(ep.frames, size), ep.actions, window.k_delta)
+        frames.append(f)
+        actions.append(a)
+        texts.append(pooled[i] if pooled is not None else None)
+    return Demos(frames, actions, texts)
+
+
+def batch(model, demos: Demos, rows: np.ndarray, window: WindowConfig, gen: torch.Generator | None):
+    """(observation embedding, action chunks) for (episode, start, goal) rows; augmented if gen."""
+    obs = images_to_input(np.stack([demos.frames[e][s] for e, s, _ in rows]))
+    goal = None
+    if model.config.goal == 'image':
+        goal = images_to_input(np.stack([demos.frames[e][g] for e, _, g in rows]))
+    if gen is not None:
+        obs, goal = augment(obs, goal, gen)
+    text = None
+    if model.config.goal == 'language':
+        text = torch.as_tensor(np.stack([demos.text[e] for e, _, _ in rows]))
+    acts = torch.as_tensor(np.stack([chunks(demos.actions[e], s, window.chunk) for e, s, _ in rows]))
+    return model.encode(obs, goal, text), acts
+
+
+def validation_loss(model, demos: Demos, window: WindowConfig, cfg: TrainConfig) -> float:
+    rng = np.random.default_rng(12345)
+    rows = sample_windows(demos.lengths, cfg.val_windows, window, rng)
+    gen = torch.Generator().manual_seed(12345)
+    sched = training_scheduler(model.config)
+    model.eval()
+    with torch.no_grad():
+        losses = []
+        for i in range(0, len(rows), 128):
+            obs, acts = batch(model, demos, rows[i:i + 128], window, None)
+            losses.append(float(diffusion_loss(model, sched, obs, acts, generator=gen)) * len(obs))
+    return sum(losses) / len(rows)
+
+
+def plot_losses(history: list, path: Path) -> None:
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    for key, label in (('loss', 'train (batch)'), ('val', 'held-out (EMA)')):
+        pts = [(h['step'], h[key]) for h in history if key in h]
+        if pts:
+            ax.plot(*zip(*pts), label=label)
+    ax.set_xlabel('step')
+    ax.set_ylabel('noise MSE')
+    ax.set_yscale('log')
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def train(demos: Demos, held_out: Demos | None, cfg: TrainConfig, pcfg: PolicyConfig, window: WindowConfig,
+          out: Path, *, progress: bool = True) -> dict:
+    out = Path(out)
+    run = out / 'train'
+    torch.manual_seed(cfg.seed)
+    state = {'step': 0, 'train': asdict(cfg), 'window': asdict(window), 'history': []}
+    if (run / STATE).exists():
+        state = json.loads((run / STATE).read_text())
+        model, ema = load_policy(run), load_policy(out)
+        if model.config != pcfg:
+            raise CheckpointError(f'{out}: the run was started with another policy config')
+        if state['window'] != asdict(window):
+            raise CheckpointError(f'{out}: the run was started with windows {state["window"]}')
+    else:
+        model = build_policy(pcfg)
+        model.set_statistics(np.concatenate(demos.actions))
+        ema = copy.deepcopy(model)
+    model.train()
+    ema.eval()
+    opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=1e-6)
+    if state['step']:
+        checkpoint.load_optimizer(run, opt)
+    sched = training_scheduler(pcfg)
+    rng = np.random.default_rng([cfg.seed, state['step']])
+    gen = torch.Generator().manual_seed(cfg.seed * 1_000_003 + state['step'])
+    first, start = state['step'], time.monotonic()
+    bar = tqdm(range(first, cfg.steps), initial=first, total=cfg.steps, desc='policy', disable=not progress)
+    for step in bar:
+        rows = sample_windows(demos.lengths, cfg.batch, window, rng)
+        obs, acts = batch(model, demos, rows, window, gen)
+        loss = diffusion_loss(model, sched, obs, acts, generator=gen)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
+        opt.step()
+        decay = min(cfg.ema, (1 + step) / (10 + step))
+        with torch.no_grad():
+            for pe, pm in zip(ema.parameters(), model.parameters()):
+                pe.lerp_(pm, 1 - decay)
+        state['step'] = n = step + 1
+        entry = {'step': n, 'loss': loss.item()} if n % 50 == 0 or n == cfg.steps else None
+        if held_out is not None and (n % cfg.val_every == 0 or n == cfg.steps):
+            entry = entry or {'step': n, 'loss': loss.item()}
+            entry['val'] = validation_loss(ema, held_out, window, cfg)
+            bar.set_postfix(loss=f'{loss.item():.4f}', val=f'{entry["val"]:.4f}')
+        elif n % 10 == 0:
+            bar.set_postfix(loss=f'{loss.item():.4f}')
+        if entry:
+            state['history'].append(entry)
+        if n % cfg.checkpoint_every == 0 or n == cfg.steps:
+            save_policy(out, ema)
+            save_policy(run, model)
+            checkpoint.save_optimizer(run, opt)
+            (run / STATE).write_text(json.dumps(state, indent=1) + '\n')
+            plot_losses(state['history'], run / 'loss.png')
+    rate = (state['step'] - first) / max(time.monotonic() - start, 1e-9)
+    vals = [h['val'] for h in state['history'] if 'val' in h]
+    return {'step': state['step'], 'loss': state['history'][-1]['loss'] if state['history'] else None,
+            'val': vals[-1] if vals else None, 'steps_per_s': round(rate, 2),
+            'demos': len(demos.frames), 'held_out': len(held_out.frames) if held_out else 0}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
+    episodes.add_arguments(ap)
+    ap.add_argument('--out', type=Path, required=True)
+    ap.add_argument('--goal', choices=('image', 'language'), default='image',
+                    help='image: goal-conditioned (D-GCBC); language: instruction-conditioned (D-LCBC)')
+    ap.add_argument('--size', type=int, default=64, help='image size (px)')
+    ap.add_argument('--steps', type=int, default=TrainConfig.steps)
+    ap.add_argument('--batch', type=int, default=TrainConfig.batch)
+    ap.add_argument('--lr', type=float, default=TrainConfig.lr)
+    ap.add_argument('--seed', type=int, default=0)
+    ap.add_argument('--k-min', type=int, default=WindowConfig.k_min)
+    ap.add_argument('--k-max', type=int, default=WindowConfig.k_max)
+    ap.add_argument('--k-delta', type=int, default=WindowConfig.k_delta)
+    ap.add_argument('--val-every', type=int, default=TrainConfig.val_every)
+    ap.add_argument('--checkpoint-every', type=int, default=TrainConfig.checkpoint_every)
+    ap.add_argument('--no-progress', action='store_true')
+    args = ap.parse_args(argv)
+    try:
+        cfg = TrainConfig(steps=args.steps, batch=args.batch, lr=args.lr, seed=args.seed,
+                          val_every=args.val_every, checkpoint_every=args.checkpoint_every)
+        pcfg = PolicyConfig(goal=args.goal, image_size=args.size)
+        window = WindowConfig(k_min=args.k_min, k_max=args.k_max, k_delta=args.k_delta, chunk=pcfg.chunk)
+        train_eps, val_eps = episodes.from_arguments(args, log=lambda m: print(m, file=sys.stderr))
+    except (episodes.EpisodeError, ValueError, OSError) as err:
+        ap.exit(1, f'train: error: {err}\n')
+    text = None
+    if args.goal == 'language':
+        from taksie_learning.text import MiniLMText
+        text = MiniLMText()
+    demos = prepare(train_eps, args.size, window, text)
+    held_out = prepare(val_eps, args.size, window, text) if val_eps else None
+    try:
+        metrics = train(demos, held_out, cfg, pcfg, window, args.out, progress=not args.no_progress)
+    except CheckpointError as err:
+        ap.exit(1, f'train: error: {err}\n')
+    print(json.dumps(metrics))
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,76 @@
+import numpy as np
+import pytest
+
+from taksie_policy.core import SafetyConfig, UnsafeAction, safe_target
+from taksie_policy.data import WindowConfig, augment, chunks, extend, sample_windows
+
+import torch
+
+POS = np.array([0.5, 0.0, 0.1])
+QUAT = np.array([1.0, 0.0, 0.0, 0.0])
+CFG = SafetyConfig()
+
+
+def act(dpos=(0, 0, 0), drot=(0, 0, 0), grip=1.0):
+    return np.array([*dpos, *drot, grip], float)
+
+
+def test_small_actions_pass_unchanged():
+    target, quat, grip, clamped = safe_target(act((0.01, 0, 0), grip=-0.3), POS, QUAT, CFG)
+    assert np.allclose(target, POS + [0.01, 0, 0]) and np.allclose(quat, QUAT) and grip == -1.0 and not clamped
+
+
+def test_oversized_steps_are_capped_in_translation_and_rotation():
+    target, quat, _, clamped = safe_target(act((0.05, 0.05, 0), (0, 0, 0.5)), POS, QUAT, CFG)
+    assert clamped and np.linalg.norm(target - POS) == pytest.approx(CFG.max_step)
+    angle = 2 * np.arccos(min(1.0, abs(np.dot(quat, QUAT))))
+    assert angle == pytest.approx(CFG.max_rotation, abs=1e-6)
+
+
+def test_the_workspace_box_holds():
+    edge = np.array([CFG.workspace_max[0] - 0.005, 0.0, 0.1])
+    target, _, _, clamped = safe_target(act((0.01, 0, 0)), edge, QUAT, CFG)
+    assert clamped and target[0] == pytest.approx(CFG.workspace_max[0])
+
+
+@pytest.mark.parametrize('bad', [act((np.nan, 0, 0)), act(drot=(np.inf, 0, 0)), act((0.5, 0, 0)),
+                                 np.zeros(6)])
+def test_non_finite_absurd_or_malformed_actions_never_reach_the_arm(bad):
+    with pytest.raises(UnsafeAction):
+        safe_target(bad, POS, QUAT, CFG)
+
+
+@pytest.mark.parametrize('bad', [dict(max_step=0.0), dict(max_step=0.5), dict(max_rotation=4.0),
+                                 dict(workspace_min=(1.0, 0.0, 0.0))])
+def test_bad_safety_settings_are_refused(bad):
+    with pytest.raises(ValueError, match='max_step|max_rotation|workspace'):
+        SafetyConfig(**bad)
+
+
+def test_episodes_are_extended_with_holding_actions():
+    frames = np.arange(5)[:, None, None, None].repeat(2, 1).repeat(2, 2).repeat(3, 3).astype(np.uint8)
+    actions = np.ones((4, 7), np.float32)
+    actions[-1, 6] = -1
+    f, a = extend(frames, actions, 3)
+    assert len(f) == 8 and len(a) == 8 and (f[4:] == 4).all()
+    assert (a[4:, :6] == 0).all() and (a[4:, 6] == -1).all()
+    assert np.array_equal(chunks(a, 6, 4), a[[6, 7, 7, 7]])
+    with pytest.raises(ValueError, match='actions'):
+        extend(frames, actions[:2], 3)
+
+
+def test_windows_respect_k_range_and_episode_ends():
+    cfg = WindowConfig(k_min=8, k_max=20)
+    rows = sample_windows([30, 100], 2000, cfg, np.random.default_rng(0))
+    lengths = np.array([30, 100])[rows[:, 0]]
+    k = rows[:, 2] - rows[:, 1]
+    assert (rows[:, 2] < lengths).all() and (k <= 20).all()
+    assert (k[rows[:, 2] < lengths - 1] >= 8).all()
+    with pytest.raises(ValueError, match='k_min'):
+        WindowConfig(k_min=9, k_max=8)
+
+
+def test_observation_and_goal_get_the_same_augmentation():
+    x = torch.rand(4, 3, 16, 16)
+    a, b = augment(x, x.clone(), torch.Generator().manual_seed(0))
+    assert torch.equal(a, b) and not torch.equal(a, x) and a.is_contiguous()

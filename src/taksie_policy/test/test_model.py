@@ -1,0 +1,92 @@
+import numpy as np
+import pytest
+import torch
+
+from taksie_policy.core import ChunkBuffer, PolicyRunner
+from taksie_policy.model import (PolicyConfig, build_policy, diffusion_loss, images_to_input, load_policy,
+                                 save_policy, training_scheduler)
+
+from conftest import TINY
+
+rng = np.random.default_rng(0)
+FRAMES = rng.integers(0, 256, (3, 16, 16, 3), dtype=np.uint8)
+
+
+def test_shapes_of_both_goal_kinds(tiny_config):
+    model = build_policy(tiny_config)
+    x = images_to_input(FRAMES)
+    obs = model.encode(x, x)
+    assert obs.shape == (3, 16)
+    assert model.act(obs).shape == (3, 4, 7)
+    lang = build_policy(PolicyConfig(**TINY, goal='language'))
+    assert lang.config.in_channels == 5 and model.config.in_channels == 8
+    assert lang.encode(x, text=torch.zeros(3, 384)).shape == (3, 16)
+    with pytest.raises(ValueError, match='goal image'):
+        model.encode(x)
+    with pytest.raises(ValueError, match='text'):
+        lang.encode(x)
+    with pytest.raises(ValueError, match='frame has shape'):
+        model.encode(x[:, :, :8], x[:, :, :8])
+
+
+def test_loss_trains_and_statistics_normalise(tiny_config):
+    model = build_policy(tiny_config)
+    actions = rng.normal([0.01, 0, 0, 0, 0, 0.02, 0], [0.002, 0.002, 0.002, 0.01, 0.01, 0.01, 0], (500, 7))
+    actions[:, 6] = np.sign(rng.normal(size=500))
+    model.set_statistics(actions)
+    assert model.action_mean[0] == pytest.approx(0.01, abs=5e-4) and model.action_std[6] == 1.0
+    chunk = torch.as_tensor(actions[:12].reshape(3, 4, 7), dtype=torch.float32)
+    assert torch.allclose(model.denormalise(model.normalise(chunk)), chunk, atol=1e-6)
+    opt = torch.optim.Adam(model.parameters(), 1e-3)
+    sched = training_scheduler(model.config)
+    obs_in = images_to_input(FRAMES)
+    losses = []
+    for i in range(60):
+        loss = diffusion_loss(model, sched, model.encode(obs_in, obs_in), chunk,
+                              generator=torch.Generator().manual_seed(i % 4))
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        losses.append(loss.item())
+    assert np.mean(losses[-10:]) < 0.5 * np.mean(losses[:10])
+
+
+def test_save_load_is_exact_including_statistics(tiny_config, tmp_path):
+    model = build_policy(tiny_config)
+    model.set_statistics(rng.normal(size=(50, 7)))
+    save_policy(tmp_path / 'p', model)
+    back = load_policy(tmp_path / 'p')
+    assert back.config == model.config
+    for (k, a), (_, b) in zip(model.state_dict().items(), back.state_dict().items()):
+        assert torch.equal(a, b), k
+    x = images_to_input(FRAMES[:1])
+    g1, g2 = torch.Generator().manual_seed(3), torch.Generator().manual_seed(3)
+    assert torch.equal(model.eval().act(model.encode(x, x), generator=g1), back.act(back.encode(x, x), generator=g2))
+
+
+def test_chunk_averaging_means_every_prediction_for_a_step():
+    buf = ChunkBuffer(4)
+    assert buf.action(0) is None
+    for step in range(6):
+        chunk = np.zeros((4, 7))
+        chunk[:, 0] = step  # prediction made at `step` says x = step for all its 4 steps
+        chunk[:, 6] = 1 if step % 2 else -1
+        buf.add(step, chunk)
+    # step 5 is covered by the chunks made at 2, 3, 4, 5
+    assert buf.action(5)[0] == pytest.approx(3.5)
+    assert buf.action(5)[6] in (1.0, -1.0)
+    assert buf.action(7)[0] == pytest.approx(4.5)  # chunks made at 4 and 5 reach step 7
+    assert buf.action(8)[0] == pytest.approx(5.0)  # only the newest reaches step 8
+    assert buf.action(9) is None
+    with pytest.raises(ValueError, match=r'\(4, 7\)'):
+        buf.add(6, np.zeros((3, 7)))
+
+
+def test_runner_averages_over_its_own_steps(tiny_config):
+    runner = PolicyRunner(build_policy(tiny_config))
+    first = runner.act(FRAMES[0], FRAMES[1])
+    assert first.shape == (7,) and runner.step == 1 and len(runner.buffer._chunks) == 1
+    runner.act(np.zeros((40, 30, 3), np.uint8), FRAMES[1])  # any frame size is resized
+    assert len(runner.buffer._chunks) == 2
+    runner.reset()
+    assert runner.buffer.action(runner.step) is None

@@ -1,0 +1,44 @@
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from taksie_policy.data import WindowConfig
+from taksie_policy.model import PolicyConfig, load_policy
+from taksie_policy.train import Demos, TrainConfig, train
+
+from conftest import TINY
+
+
+def demos(n, seed):
+    rng = np.random.default_rng(seed)
+    frames = [rng.integers(0, 256, (30, 16, 16, 3), dtype=np.uint8) for _ in range(n)]
+    actions = [np.concatenate([rng.normal(0, 0.005, (30, 6)), np.ones((30, 1))], 1).astype(np.float32)
+               for _ in range(n)]
+    return Demos(frames, actions, [None] * n)
+
+
+def test_trains_keeps_ema_and_statistics_and_resumes(tmp_path):
+    pcfg, window = PolicyConfig(**TINY), WindowConfig(chunk=4)
+    cfg = TrainConfig(steps=6, batch=8, val_every=3, val_windows=16, checkpoint_every=3)
+    first = train(demos(3, 0), demos(1, 1), cfg, pcfg, window, tmp_path, progress=False)
+    assert first['step'] == 6 and first['val'] is not None
+    state = json.loads((tmp_path / 'train' / 'train_state.json').read_text())
+    assert [h['step'] for h in state['history'] if 'val' in h] == [3, 6]
+    assert (tmp_path / 'train' / 'loss.png').stat().st_size > 0
+    ema, raw = load_policy(tmp_path), load_policy(tmp_path / 'train')
+    assert float(ema.action_std[0]) == pytest.approx(0.005, rel=0.2)
+    assert any(not torch.equal(a, b) for a, b in zip(ema.parameters(), raw.parameters()))
+    more = train(demos(3, 0), demos(1, 1), TrainConfig(**{**cfg.__dict__, 'steps': 9}), pcfg, window,
+                 tmp_path, progress=False)
+    assert more['step'] == 9
+    with pytest.raises(Exception, match='windows'):
+        train(demos(3, 0), None, TrainConfig(**{**cfg.__dict__, 'steps': 12}), pcfg,
+              WindowConfig(k_min=2, k_max=4), tmp_path, progress=False)
+
+
+@pytest.mark.parametrize('bad', [dict(steps=0), dict(ema=1.0), dict(lr=0.0)])
+def test_bad_training_options_are_named(bad):
+    with pytest.raises(ValueError, match=next(iter(bad))):
+        TrainConfig(**bad)
