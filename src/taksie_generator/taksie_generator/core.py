@@ -16,8 +16,9 @@ import numpy as np
 import torch
 
 from taksie_learning.images import resize_frames
+from taksie_learning.text import CLIPText, MiniLMText
 
-from .model import SubgoalGenerator
+from .model import GeneratorConfig, SubgoalGenerator
 from .sampling import make_scheduler, negative_prompt, sample
 
 
@@ -48,6 +49,13 @@ class Subgoal:
     negative_prompt: str
     history_len: int  # generation points the GRU read, this frame included
     seconds: float  # wall time of sampling
+
+
+def text_encoder_for(config: GeneratorConfig, path: str = ''):
+    """The text encoder a generator was trained with: the CLIP at ``path`` when given, else the
+    pretrained model's own CLIP, else the packaged MiniLM."""
+    clip = path or config.pretrained
+    return CLIPText(clip) if clip else MiniLMText()
 
 
 def check_frame(frame: np.ndarray) -> np.ndarray:

@@ -59,6 +59,11 @@ class GeneratorConfig:
     num_train_timesteps: int = 1000  # diffusion schedule the model is trained under
     beta_schedule: str = 'squaredcos_cap_v2'
     prediction_type: str = 'sample'  # what the UNet predicts: 'epsilon', 'v_prediction' or the image
+    # The large configuration: a local diffusers Stable Diffusion 1.5 or InstructPix2Pix directory
+    # (unet/, vae/; the text encoder is read from it with taksie_learning.text.CLIPText). The UNet's
+    # architecture then comes from unet/config.json: fold, block_out_channels, layers_per_block,
+    # attention_levels, heads, norm_num_groups and cross_attention_dim are not used.
+    pretrained: str = ''
 
     def __post_init__(self) -> None:
         for name in ('image_size', 'fold', 'layers_per_block', 'heads', 'norm_num_groups', 'text_dim',
@@ -80,16 +85,20 @@ class GeneratorConfig:
                                  f'norm_num_groups {self.norm_num_groups}')
             if ch % self.heads:
                 raise ValueError(f'block_out_channels: {ch} is not divisible by heads {self.heads}')
+        if self.beta_schedule not in BETA_SCHEDULES:
+            raise ValueError(f'beta_schedule: {self.beta_schedule!r} is not one of {BETA_SCHEDULES}')
+        if self.prediction_type not in PREDICTION_TYPES:
+            raise ValueError(f'prediction_type: {self.prediction_type!r} is not one of {PREDICTION_TYPES}')
+        if self.pretrained:
+            if self.image_size % 8:
+                raise ValueError(f'image_size: {self.image_size} is not divisible by 8, the VAE\'s factor')
+            return
         if self.image_size % self.fold:
             raise ValueError(f'image_size: {self.image_size} is not divisible by fold {self.fold}')
         grid, down = self.image_size // self.fold, 2 ** (len(self.block_out_channels) - 1)
         if grid % down:
             raise ValueError(f'image_size: the folded grid {grid} is not divisible by {down}, '
                              f'the downsampling of {len(self.block_out_channels)} levels')
-        if self.beta_schedule not in BETA_SCHEDULES:
-            raise ValueError(f'beta_schedule: {self.beta_schedule!r} is not one of {BETA_SCHEDULES}')
-        if self.prediction_type not in PREDICTION_TYPES:
-            raise ValueError(f'prediction_type: {self.prediction_type!r} is not one of {PREDICTION_TYPES}')
 
     @property
     def channels(self) -> int:
@@ -119,40 +128,73 @@ class ProgressEncoder(nn.Module):
 
 
 class SubgoalGenerator(nn.Module):
-    """eps-prediction network ``forward(noisy_target, t, current, text_tokens, text_mask, history,
-    history_len) -> eps (B, 3, H, W)``."""
+    """Denoising network ``forward(noisy_target, t, current, text_tokens, text_mask, history,
+    history_len)`` in its diffusion space (:meth:`encode` / :meth:`decode` map images there and
+    back): the images themselves for the folded-pixel model, the VAE's scaled latents for the
+    pretrained (Stable Diffusion / InstructPix2Pix) one."""
 
     def __init__(self, config: GeneratorConfig) -> None:
         super().__init__()
-        self.config = config
-        c = config
-        down = tuple('CrossAttnDownBlock2D' if a else 'DownBlock2D' for a in c.attention_levels)
-        up = tuple('CrossAttnUpBlock2D' if a else 'UpBlock2D' for a in reversed(c.attention_levels))
-        self.unet = UNet2DConditionModel(
-            sample_size=c.image_size // c.fold,
-            in_channels=2 * c.channels,
-            out_channels=c.channels,
-            down_block_types=down,
-            up_block_types=up,
-            mid_block_type='UNetMidBlock2DCrossAttn',
-            block_out_channels=tuple(c.block_out_channels),
-            layers_per_block=c.layers_per_block,
-            norm_num_groups=c.norm_num_groups,
-            cross_attention_dim=c.cross_attention_dim,
-            attention_head_dim=c.heads,  # diffusers' (mis)name for the number of heads
-            class_embed_type='projection',
-            projection_class_embeddings_input_dim=c.progress_dim,
-        )
-        self.text_proj = nn.Linear(c.text_dim, c.cross_attention_dim)
+        self.config = c = config
+        self.vae = None
+        if c.pretrained:
+            self.unet, self.vae = pretrained_unet(c.pretrained, c.progress_dim), pretrained_vae(c.pretrained)
+            width = self.unet.config.cross_attention_dim
+            if c.text_dim != width:
+                raise ValueError(f'text_dim: {c.text_dim}, but the pretrained UNet attends to {width}-d '
+                                 f'tokens (its CLIP text encoder\'s width)')
+            self.text_proj = nn.Identity()  # CLIP tokens go to cross-attention as in Stable Diffusion
+        else:
+            down = tuple('CrossAttnDownBlock2D' if a else 'DownBlock2D' for a in c.attention_levels)
+            up = tuple('CrossAttnUpBlock2D' if a else 'UpBlock2D' for a in reversed(c.attention_levels))
+            self.unet = UNet2DConditionModel(
+                sample_size=c.image_size // c.fold,
+                in_channels=2 * c.channels,
+                out_channels=c.channels,
+                down_block_types=down,
+                up_block_types=up,
+                mid_block_type='UNetMidBlock2DCrossAttn',
+                block_out_channels=tuple(c.block_out_channels),
+                layers_per_block=c.layers_per_block,
+                norm_num_groups=c.norm_num_groups,
+                cross_attention_dim=c.cross_attention_dim,
+                attention_head_dim=c.heads,  # diffusers' (mis)name for the number of heads
+                class_embed_type='projection',
+                projection_class_embeddings_input_dim=c.progress_dim,
+            )
+            self.text_proj = nn.Linear(c.text_dim, c.cross_attention_dim)
         self.progress = ProgressEncoder(c.feature_dim, c.progress_dim, c.gru_layers)
+
+    @property
+    def space_shape(self) -> tuple[int, int, int]:
+        """(C, h, w) of one sample in the diffusion space."""
+        s = self.config.image_size
+        if self.vae is None:
+            return (3, s, s)
+        f = 2 ** (len(self.vae.config.block_out_channels) - 1)
+        return (self.vae.config.latent_channels, s // f, s // f)
+
+    def encode(self, images: torch.Tensor) -> torch.Tensor:
+        """Images ``(B, 3, S, S)`` in [-1, 1] -> the diffusion space."""
+        if self.vae is None:
+            return images
+        with torch.no_grad():
+            return self.vae.encode(images).latent_dist.mode() * self.vae.config.scaling_factor
+
+    def decode(self, x: torch.Tensor) -> torch.Tensor:
+        """The diffusion space -> images ``(B, 3, S, S)`` (about [-1, 1])."""
+        if self.vae is None:
+            return x
+        with torch.no_grad():
+            return self.vae.decode(x / self.vae.config.scaling_factor).sample
 
     def check_inputs(self, noisy_target: torch.Tensor, current: torch.Tensor, text_tokens: torch.Tensor,
                      text_mask: torch.Tensor, history: torch.Tensor, history_len: torch.Tensor) -> None:
         c = self.config
-        image = (3, c.image_size, c.image_size)
+        space = self.space_shape
         b = noisy_target.shape[0]
-        if noisy_target.dim() != 4 or tuple(noisy_target.shape[1:]) != image:
-            raise ValueError(f'noisy_target has shape {tuple(noisy_target.shape)}, expected (B, *{image})')
+        if noisy_target.dim() != 4 or tuple(noisy_target.shape[1:]) != space:
+            raise ValueError(f'noisy_target has shape {tuple(noisy_target.shape)}, expected (B, *{space})')
         if tuple(current.shape) != tuple(noisy_target.shape):
             raise ValueError(f'current has shape {tuple(current.shape)}, '
                              f'noisy_target {tuple(noisy_target.shape)}')
@@ -173,16 +215,69 @@ class SubgoalGenerator(nn.Module):
                 text_tokens: torch.Tensor, text_mask: torch.Tensor, history: torch.Tensor,
                 history_len: torch.Tensor) -> torch.Tensor:
         self.check_inputs(noisy_target, current, text_tokens, text_mask, history, history_len)
+        folded = self.vae is None
         f = self.config.fold
-        x = torch.cat([F.pixel_unshuffle(noisy_target, f), F.pixel_unshuffle(current, f)], dim=1)
+        if folded:
+            x = torch.cat([F.pixel_unshuffle(noisy_target, f), F.pixel_unshuffle(current, f)], dim=1)
+        else:
+            x = torch.cat([noisy_target, current], dim=1)
         t = torch.as_tensor(t, device=x.device)
         if t.dim() == 0:
             t = t.expand(x.shape[0])
         context = self.text_proj(text_tokens)
         progress = self.progress(history, history_len)
-        eps = self.unet(x, t, encoder_hidden_states=context, class_labels=progress,
+        out = self.unet(x, t, encoder_hidden_states=context, class_labels=progress,
                         encoder_attention_mask=text_mask.to(context.dtype), return_dict=False)[0]
-        return F.pixel_shuffle(eps, f)
+        return F.pixel_shuffle(out, f) if folded else out
+
+
+def _pretrained_dir(root: str | os.PathLike[str], sub: str) -> Path:
+    path = Path(root) / sub
+    if not (path / 'config.json').is_file():
+        raise FileNotFoundError(f'pretrained: no {sub}/config.json in {root} '
+                                f'(expected a diffusers Stable Diffusion / InstructPix2Pix directory)')
+    return path
+
+
+def pretrained_unet(root: str | os.PathLike[str], progress_dim: int) -> UNet2DConditionModel:
+    """The UNet of a local Stable Diffusion 1.5 or InstructPix2Pix directory, made image-conditioned
+    and progress-conditioned.
+
+    A 4-channel (text-to-image) UNet gets 4 more input channels for the current image's latent,
+    their weights zero (InstructPix2Pix's initialisation, so it starts as the pretrained model);
+    an 8-channel InstructPix2Pix UNet is kept as is. The progress embedding enters as a new
+    ``class_embed_type='projection'`` class embedding (added to the timestep embedding), initialised
+    to zero output so that it, too, starts without effect.
+    """
+    base = UNet2DConditionModel.from_pretrained(str(_pretrained_dir(root, 'unet')), local_files_only=True)
+    latent = base.config.out_channels
+    if base.config.in_channels not in (latent, 2 * latent):
+        raise ValueError(f'pretrained: a UNet with {base.config.in_channels} input channels is neither '
+                         f'text-to-image ({latent}) nor InstructPix2Pix ({2 * latent})')
+    config = dict(base.config)
+    config.update(in_channels=2 * latent, class_embed_type='projection',
+                  projection_class_embeddings_input_dim=progress_dim)
+    unet = UNet2DConditionModel.from_config(config)
+    state = base.state_dict()
+    if base.config.in_channels == latent:
+        w = state['conv_in.weight']
+        state['conv_in.weight'] = torch.cat([w, torch.zeros_like(w)], dim=1)
+    missing, unexpected = unet.load_state_dict(state, strict=False)
+    if unexpected or any(not k.startswith('class_embedding.') for k in missing):
+        raise ValueError(f'pretrained: the UNet does not match its config (missing {missing}, '
+                         f'unexpected {unexpected})')
+    nn.init.zeros_(unet.class_embedding.linear_2.weight)
+    nn.init.zeros_(unet.class_embedding.linear_2.bias)
+    return unet
+
+
+def pretrained_vae(root: str | os.PathLike[str]):
+    """The frozen VAE of a local Stable Diffusion directory."""
+    from diffusers import AutoencoderKL
+
+    vae = AutoencoderKL.from_pretrained(str(_pretrained_dir(root, 'vae')), local_files_only=True)
+    vae.requires_grad_(False)
+    return vae.eval()
 
 
 def build_generator(config: GeneratorConfig) -> SubgoalGenerator:

@@ -28,9 +28,8 @@ from taksie_common import convert
 from taksie_common.qos import profile
 from taksie_common.ros import float_param, int_param, spin, text_param
 from taksie_learning import representation
-from taksie_learning.text import CLIPText, MiniLMText
 
-from .core import SamplingConfig, SubgoalPlanner
+from .core import SamplingConfig, SubgoalPlanner, text_encoder_for
 from .model import load_generator
 from .sampling import Interrupted
 
@@ -38,7 +37,8 @@ PARAMETERS = {
     'checkpoint': ('checkpoints/generator', text_param('generator checkpoint directory')),
     'encoder': ('checkpoints/representation', text_param(
         'representation M the generator was trained with (feeds the progress GRU)')),
-    'text_encoder': ('', text_param('CLIP text encoder directory; empty for the packaged MiniLM')),
+    'text_encoder': ('', text_param('CLIP text encoder directory; empty: the pretrained model\'s CLIP, '
+                                    'or the packaged MiniLM')),
     'steps': (10, int_param(1, 1000, 'DDIM steps per subgoal (paper: 50)')),
     'text_scale': (2.5, float_param(0.0, 20.0, 'text guidance scale s_txt')),
     'image_scale': (2.5, float_param(0.0, 20.0, 'image guidance scale s_img')),
@@ -60,9 +60,9 @@ class GeneratorNode(Node):
         for name, (default, descriptor) in PARAMETERS.items():
             self.declare_parameter(name, default, descriptor)
         p = {name: self.get_parameter(name).value for name in PARAMETERS}
-        text = CLIPText(p['text_encoder']) if p['text_encoder'] else MiniLMText()
+        model = load_generator(p['checkpoint'])
         self.planner = SubgoalPlanner(
-            load_generator(p['checkpoint']), representation.load_encoder(p['encoder']), text,
+            model, representation.load_encoder(p['encoder']), text_encoder_for(model.config, p['text_encoder']),
             SamplingConfig(steps=p['steps'], text_scale=p['text_scale'], image_scale=p['image_scale'],
                            seed=p['seed'], negative_prompts=bool(p['negative_prompts'])))
         self.pub_subgoal = self.create_publisher(Image, c.SUBGOAL.topic, profile(c.SUBGOAL))

@@ -29,9 +29,8 @@ from PIL import Image, ImageDraw
 from taksie_learning import episodes, representation
 from taksie_learning.checkpoint import CheckpointError
 from taksie_learning.images import resize_frames
-from taksie_learning.text import MiniLMText
 
-from .core import SamplingConfig, SubgoalPlanner
+from .core import SamplingConfig, SubgoalPlanner, text_encoder_for
 from .data import history_batch, keyframe_pairs
 from .model import load_generator
 from .sampling import make_scheduler, negative_prompt, sample
@@ -106,7 +105,7 @@ def main(argv=None) -> int:
         ap.exit(1, f'quality: error: {err}\n')
     if not held_out:
         ap.exit(1, 'quality: error: no held-out demos (raise --val-fraction)\n')
-    text = MiniLMText()
+    text = text_encoder_for(model.config)
     data = prepare(held_out, encoder, text, model.config.image_size)
     pairs = keyframe_pairs(data.keys)
     truth = np.stack([data.frames[p.episode][p.target] for p in pairs])

@@ -113,6 +113,9 @@ def sample(eps_fn: EpsFn, scheduler: DDIMScheduler, current, text_tokens: torch.
     if steps < 1:
         raise ValueError(f'steps: must be >= 1, got {steps}')
     image = images_to_tensor(current)
+    encode, decode = getattr(eps_fn, 'encode', None), getattr(eps_fn, 'decode', None)
+    if encode is not None:  # a SubgoalGenerator: its diffusion space (pixels or VAE latents)
+        image = encode(image)
     b = image.shape[0]
     if negative_tokens.dim() == 2:
         negative_tokens = negative_tokens.unsqueeze(0).expand(b, -1, -1)
@@ -141,4 +144,4 @@ def sample(eps_fn: EpsFn, scheduler: DDIMScheduler, current, text_tokens: torch.
         eps = combine_guidance(e_uncond, e_image, e_full, text_scale=text_scale, image_scale=image_scale)
         x = scheduler.step(eps, t, x, eta=0.0, return_dict=False)[0]
     # 5. back to images
-    return tensor_to_images(x)
+    return tensor_to_images(decode(x) if decode is not None else x)

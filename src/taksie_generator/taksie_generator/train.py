@@ -27,7 +27,7 @@ from tqdm import tqdm
 from taksie_learning import checkpoint, episodes, representation, subgoals
 from taksie_learning.checkpoint import CheckpointError
 from taksie_learning.images import resize_frames
-from taksie_learning.text import MiniLMText
+from taksie_learning.text import CLIPText, MiniLMText
 
 from .data import all_frames, history_batch, keyframe_pairs
 from .model import (GeneratorConfig, build_generator, condition_dropout, images_to_tensor,
@@ -155,6 +155,8 @@ def train(data: Data, cfg: TrainConfig, gcfg: GeneratorConfig, out: Path, *, nul
     for step in bar:
         target, current, tokens, mask, history, history_len = batch_tensors(
             data, cfg, gcfg, rng, null, pairs, frames_index)
+        target = model.encode(target)
+        current = model.encode(current) if cfg.stage == 2 else torch.zeros_like(target)
         if cfg.stage == 2:
             d = condition_dropout(tokens, mask, current, null[0], null[1], p=cfg.dropout, generator=gen)
             tokens, mask, current = d.text_tokens, d.text_mask, d.current
@@ -196,6 +198,9 @@ def main(argv=None) -> int:
     ap.add_argument('--interval', type=int, default=0,
                     help='stage 2 subgoals every this many steps (SuSIE-style baseline); '
                          '0: the released rule on M (TaKSIE)')
+    ap.add_argument('--pretrained', type=Path, default=None,
+                    help='the large configuration: a local diffusers Stable Diffusion 1.5 / '
+                         'InstructPix2Pix directory (UNet, VAE and CLIP text encoder from it)')
     ap.add_argument('--no-progress', action='store_true')
     args = ap.parse_args(argv)
     try:
@@ -204,10 +209,15 @@ def main(argv=None) -> int:
                           checkpoint_every=args.checkpoint_every)
         encoder = representation.load_encoder(args.encoder)
         train_eps, _ = episodes.from_arguments(args, log=lambda m: print(m, file=sys.stderr))
-        gcfg = GeneratorConfig(image_size=args.size, feature_dim=encoder.dim)
+        if args.pretrained is not None:
+            text = CLIPText(args.pretrained)
+            gcfg = GeneratorConfig(image_size=args.size, feature_dim=encoder.dim, text_dim=text.dim,
+                                   pretrained=str(args.pretrained.resolve()))
+        else:
+            text = MiniLMText()
+            gcfg = GeneratorConfig(image_size=args.size, feature_dim=encoder.dim)
     except (episodes.EpisodeError, CheckpointError, ValueError, OSError) as err:
         ap.exit(1, f'train: error: {err}\n')
-    text = MiniLMText()
     null = tuple(v[0] for v in text.encode(['']))
     if args.interval < 0:
         ap.exit(1, f'train: error: --interval {args.interval} must be >= 0\n')
