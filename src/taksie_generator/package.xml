@@ -7,6 +7,9 @@
   <maintainer email="taksie@example.org">TaKSIE developers</maintainer>
   <license>Apache-2.0</license>
 
+  <exec_depend>rclpy</exec_depend>
+  <exec_depend>sensor_msgs</exec_depend>
+  <exec_depend>std_msgs</exec_depend>
   <exec_depend>taksie_common</exec_depend>
   <exec_depend>taksie_learning</exec_depend>
   <exec_depend>python3-numpy</exec_depend>

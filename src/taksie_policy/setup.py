@@ -24,6 +24,7 @@ setup(
         'console_scripts': [
             'node = taksie_policy.node:main',
             'train = taksie_policy.train:main',
+            'bench = taksie_policy.bench:main',
         ],
     },
 )

@@ -114,18 +114,32 @@ class Driver:
         self.until(lambda: self.client.now() >= end, f'{seconds} s of sim time')
 
 
+def start_scene(driver: Driver, task: str, seed: int, rng: np.random.Generator | None = None):
+    """Set up the scene the demonstration of (task, seed) starts from and let it settle; the
+    arranged SceneState, or None when the scene cannot be arranged for the task. ``rng`` is the
+    episode's generator after the operator's style was drawn (the default redraws it)."""
+    cl = driver.client
+    if rng is None:
+        rng = np.random.default_rng(seed)
+        Style.sample(rng)
+    driver.until(lambda: cl.scene is not None and cl.tcp is not None
+                 and cl.gripper_width is not None, 'the robot and the sim')
+    start = arrange(task, driver.reset({'seed': int(seed)}), rng)
+    if start is None:
+        return None
+    driver.reset({'state': start.to_dict()})
+    driver.sim_sleep(SETTLE_START)  # blocks are set down 2 mm high; stacks need their contacts
+    return start
+
+
 def run_episode(driver: Driver, task: str, seed: int) -> dict:
     """One demonstration of `task` from the scene of `seed`; returns its record."""
     cl = driver.client
     rng = np.random.default_rng(seed)
     style = Style.sample(rng)
-    driver.until(lambda: cl.scene is not None and cl.tcp is not None
-                 and cl.gripper_width is not None, 'the robot and the sim')
-    start = arrange(task, driver.reset({'seed': int(seed)}), rng)
+    start = start_scene(driver, task, seed, rng)
     if start is None:
         return {'task': task, 'seed': seed, 'success': False, 'reason': 'cannot arrange the scene'}
-    driver.reset({'state': start.to_dict()})
-    driver.sim_sleep(SETTLE_START)  # blocks are set down 2 mm high; stacks need their contacts
     instruction = tasks.get(task).instruction
     metadata = {'task': task, 'seed': int(seed), 'instruction': instruction,
                 'operator_speed': round(style.speed, 3), 'source': 'scripted'}

@@ -1,9 +1,14 @@
-# Sampling defaults of the subgoal generator (ALGORITHM.md, "Subgoal generator"). The node that
-# reads these as ROS parameters is not written yet.
+# Parameters of `ros2 run taksie_generator node` (defaults). Use with
+#   --ros-args --params-file $(ros2 pkg prefix taksie_generator)/share/taksie_generator/config/generator.yaml
 generator:
   ros__parameters:
     checkpoint: "checkpoints/generator"  # a save_generator directory (config.json + model.safetensors)
-    steps: 10  # DDIM steps (MEASURED.md recommends 10 on 2 CPU cores; the paper uses 50)
+    encoder: "checkpoints/representation"  # M, as the generator was trained with
+    text_encoder: ""  # CLIP directory; empty: the pretrained model's CLIP, or the packaged MiniLM
+    steps: 10  # DDIM steps (the paper uses 50; see the README for the latency)
     text_scale: 2.5  # text guidance s_txt
     image_scale: 2.5  # image guidance s_img
-    seed: 0
+    seed: 0  # subgoal i of an episode samples with seed + i
+    negative_prompts: true  # antonym negative prompts from the task table
+    progress: true  # feed the progress history to the GRU (false: the ablation)
+    image_topic: "/camera/color/image_raw"

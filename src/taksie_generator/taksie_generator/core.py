@@ -31,6 +31,7 @@ class SamplingConfig:
     image_scale: float = 2.5
     seed: int = 0
     negative_prompts: bool = True  # antonym negative prompts from the task table (ablation: off)
+    progress: bool = True  # the GRU reads the history (ablation "w/o progress encoder": empty history)
 
     def __post_init__(self) -> None:
         if isinstance(self.steps, bool) or not isinstance(self.steps, int) or self.steps < 1:
@@ -124,13 +125,14 @@ class SubgoalPlanner:
         cfg, s = self.model.config, self.sampling
         features = self._features + [self.encoder.embed(frame[None])[0].astype(np.float32)]
         history = np.stack(features[-cfg.max_history:])
+        history_len = len(history) if s.progress else 0
         current = resize_frames(frame[None], cfg.image_size)
         tokens, mask = self._tokens
         neg_tokens, neg_mask, negative = self._negative
         image = sample(self.model, self.scheduler, current, tokens, mask, neg_tokens, neg_mask,
-                       torch.as_tensor(history)[None], torch.tensor([len(history)]), steps=s.steps,
+                       torch.as_tensor(history)[None], torch.tensor([history_len]), steps=s.steps,
                        text_scale=s.text_scale, image_scale=s.image_scale, seed=s.seed + len(self._features),
                        interrupt=interrupt)[0].numpy()
         self._features = features
-        return Subgoal(image, len(features) - 1, self.instruction, negative, len(history),
+        return Subgoal(image, len(features) - 1, self.instruction, negative, history_len,
                        time.perf_counter() - start)

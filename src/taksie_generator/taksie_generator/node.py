@@ -44,6 +44,7 @@ PARAMETERS = {
     'image_scale': (2.5, float_param(0.0, 20.0, 'image guidance scale s_img')),
     'seed': (0, int_param(0, 2 ** 31 - 1, 'subgoal i of an episode samples with seed + i')),
     'negative_prompts': (True, text_param('antonym negative prompts from the task table')),
+    'progress': (True, text_param('feed the progress history to the GRU (false: the ablation)')),
     'image_topic': (c.CAMERA_IMAGE.topic, text_param('camera image topic')),
 }
 
@@ -64,7 +65,8 @@ class GeneratorNode(Node):
         self.planner = SubgoalPlanner(
             model, representation.load_encoder(p['encoder']), text_encoder_for(model.config, p['text_encoder']),
             SamplingConfig(steps=p['steps'], text_scale=p['text_scale'], image_scale=p['image_scale'],
-                           seed=p['seed'], negative_prompts=bool(p['negative_prompts'])))
+                           seed=p['seed'], negative_prompts=bool(p['negative_prompts']),
+                           progress=bool(p['progress'])))
         self.pub_subgoal = self.create_publisher(Image, c.SUBGOAL.topic, profile(c.SUBGOAL))
         self.pub_info = self.create_publisher(String, c.SUBGOAL_INFO.topic, profile(c.SUBGOAL_INFO))
         self.create_subscription(String, c.COMMAND.topic, self._on_command, profile(c.COMMAND))

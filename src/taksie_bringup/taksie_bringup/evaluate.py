@@ -1,0 +1,342 @@
+"""`ros2 run taksie_bringup evaluate`: closed-loop rollouts of TaKSIE and its baselines over ROS.
+
+    evaluate --demos bags/eval --methods taksie,gt_subgoals,gt_final --out out/eval
+
+Every rollout starts from the scene of one evaluation demo (its task and seed, arranged exactly as
+the scripted operator arranged it) and runs up to --steps control steps (15 Hz, sim time); success
+is the bridge's task detector. Each method runs its own graph of separate processes (the runner's
+`Graph`): the sim bridge and the method's nodes. This process is the experimenter: it resets the
+scene, starts the task, sends the command, releases the e-stop for the rollout and engages it after.
+For ground-truth goal methods it also answers the evaluator's requests with the demo's own keyframes
+(the released rule on M) or shows the demo's final frame.
+
+Results go to --out/<method>/results.jsonl, one line per rollout; a rerun skips rollouts already
+there. `--record` also writes each rollout as a bag (camera, subgoals, commands, progress).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import rclpy
+from geometry_msgs.msg import PoseStamped
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.parameter import Parameter
+from sensor_msgs.msg import Image
+from std_msgs.msg import Bool, Float32, Float64, String
+
+from taksie_common import bags, tasks
+from taksie_common import contract as c
+from taksie_common import convert
+from taksie_common.qos import profile
+from taksie_demos.operator_node import DemoClient, Driver, start_scene
+from taksie_learning import episodes, representation, subgoals
+
+from .runner import Graph, NodeSpec
+
+CONTROL_RATE = 15.0
+
+
+@dataclass(frozen=True)
+class Method:
+    name: str
+    description: str
+    goals: str  # 'generated', 'keyframes' (demo), 'final' (demo), 'language'
+    generator: dict | None = None  # generator node parameters; None: no generator
+    evaluator: dict | None = None  # evaluator node parameters; None: no evaluator
+    policy: dict = field(default_factory=dict)
+
+
+FIXED = {'delta': 1.0, 'lambda': 20}  # never "reached": a new subgoal every 20 steps (SuSIE)
+METHODS = {m.name: m for m in (
+    Method('taksie', 'TaKSIE: progress keyframes, evaluator, progress encoder, negative prompts',
+           'generated', {}, {}),
+    Method('fixed20', 'SuSIE-style: fixed-interval generator, a subgoal every 20 steps', 'generated',
+           {'checkpoint': 'checkpoints/generator_fixed20'}, FIXED),
+    Method('gt_subgoals', "ground-truth subgoals: the demo's keyframes, advanced by the evaluator",
+           'keyframes', None, {}),
+    Method('gt_final', "ground-truth final goal only: the demo's last frame", 'final'),
+    Method('lcbc', 'language-conditioned policy (D-LCBC), no subgoals', 'language',
+           policy={'checkpoint': 'checkpoints/policy_lcbc'}),
+    Method('no_evaluator', 'TaKSIE without the progress evaluator: a new subgoal every 20 steps',
+           'generated', {}, FIXED),
+    Method('no_progress', 'TaKSIE without the progress encoder (empty history)', 'generated',
+           {'progress': False}, {}),
+    Method('no_negative', 'TaKSIE without negative prompts', 'generated', {'negative_prompts': False}, {}),
+)}
+
+
+@dataclass(frozen=True)
+class Rollout:
+    task: str
+    seed: int
+    demo: str  # the demo bag whose scene (and goals) it uses
+
+    @property
+    def key(self) -> str:
+        return f'{self.task}/{self.seed}'
+
+
+def method_graph(method: Method, camera: int, real_time_factor: float) -> list[NodeSpec]:
+    sim = {'use_sim_time': True}
+    nodes = [NodeSpec('sim_bridge', 'taksie_sim_bridge', 'node',
+                      {'camera_width': camera, 'camera_height': camera, 'real_time_factor': real_time_factor})]
+    if method.generator is not None:
+        nodes.append(NodeSpec('generator', 'taksie_generator', 'node', {**sim, **method.generator}))
+    if method.evaluator is not None:
+        nodes.append(NodeSpec('evaluator', 'taksie_evaluator', 'node', {**sim, **method.evaluator}))
+    nodes.append(NodeSpec('policy', 'taksie_policy', 'node', {**sim, **method.policy}))
+    return nodes
+
+
+class Experimenter(DemoClient):
+    """The operator's view of the sim plus the TaKSIE topics an experimenter drives."""
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self.pub_command = self.create_publisher(String, c.COMMAND.topic, profile(c.COMMAND))
+        self.pub_estop = self.create_publisher(Bool, c.ESTOP.topic, profile(c.ESTOP))
+        self.pub_subgoal = self.create_publisher(Image, c.SUBGOAL.topic, profile(c.SUBGOAL))
+        self.pub_info = self.create_publisher(String, c.SUBGOAL_INFO.topic, profile(c.SUBGOAL_INFO))
+        self.create_subscription(String, c.SUBGOAL_INFO.topic, self._on_info, profile(c.SUBGOAL_INFO))
+        self.create_subscription(String, c.SUBGOAL_REQUEST.topic, self._on_request, profile(c.SUBGOAL_REQUEST))
+        self.info = None
+        self.infos = []
+        self.requests = 0
+        self.goals = None  # ground-truth goal images being served, and the index in force
+        self.goal_index = 0
+        self.recorder = None
+
+    def _on_info(self, msg):
+        info = json.loads(msg.data)
+        if info.get('source') != 'experimenter':
+            self.info = info
+            self.infos.append(info)
+
+    def _on_request(self, msg):
+        self.requests += 1
+        if self.goals is not None and self.goal_index < len(self.goals) - 1:
+            self.goal_index += 1
+            self.show_goal()
+
+    def show_goal(self) -> None:
+        frame = self.goals[self.goal_index]
+        self.pub_subgoal.publish(convert.rgb_to_image(frame, self.now(), 'camera_color_optical_frame'))
+        self.pub_info.publish(String(data=json.dumps({'source': 'experimenter', 'index': self.goal_index})))
+
+    def estop(self, engaged: bool) -> None:
+        self.pub_estop.publish(Bool(data=engaged))
+
+
+class RolloutRecorder:
+    """Subscribes what a rollout is judged by and writes it to a bag."""
+
+    TOPICS = ((c.CAMERA_IMAGE, Image), (c.SUBGOAL, Image), (c.TARGET_POSE, PoseStamped),
+              (c.GRIPPER_WIDTH, Float64), (c.PROGRESS, Float32), (c.SUBGOAL_REQUEST, String),
+              (c.SUBGOAL_INFO, String), (c.COMMAND, String))
+
+    def __init__(self, node: Experimenter) -> None:
+        self.node, self.writer = node, None
+        for stream, cls in self.TOPICS:
+            node.create_subscription(cls, stream.topic, self._writer_for(stream), profile(stream), raw=True)
+
+    def _writer_for(self, stream):
+        def write(raw: bytes) -> None:
+            if self.writer is not None:
+                self.writer.write(stream.topic, self.node.get_clock().now().nanoseconds, raw)
+        return write
+
+    def start(self, path: Path) -> None:
+        self.writer = bags.BagWriter(path, storage='mcap')
+        for stream, _ in self.TOPICS:
+            self.writer.add_topic(stream.topic, stream.msgtype, stream.qos)
+
+    def stop(self) -> None:
+        if self.writer is not None:
+            self.writer.close()
+            self.writer = None
+
+
+def demo_goals(demo: episodes.Episode, encoder) -> tuple[np.ndarray, np.ndarray]:
+    """(keyframes, final frame) of a demo: the released rule on M, as the generator was trained."""
+    keys = subgoals.select_released(encoder.embed(demo.frames))
+    return demo.frames[keys], demo.frames[-1:]
+
+
+def run_rollout(driver: Driver, ex: Experimenter, method: Method, rollout: Rollout, demo, encoder,
+                steps: int, record: Path | None = None) -> dict:
+    task = tasks.get(rollout.task)
+    ex.estop(True)
+    ex.goals = None
+    if start_scene(driver, rollout.task, rollout.seed) is None:
+        return {'task': rollout.task, 'seed': rollout.seed, 'success': False, 'reason': 'cannot arrange'}
+    ex.success = None
+    ex.pub_task.publish(String(data=rollout.task))
+    driver.until(lambda: ex.success is not None and ex.success['task'] == rollout.task, 'the task to start')
+    if record is not None:
+        ex.recorder.start(record)
+    ex.requests, ex.infos = 0, []
+    episode = ex.info['episode'] if ex.info else 0
+    if method.goals in ('keyframes', 'final'):
+        keyframes, final = demo_goals(demo, encoder)
+        ex.goals, ex.goal_index = (keyframes if method.goals == 'keyframes' else final), 0
+        ex.show_goal()
+    ex.pub_command.publish(String(data=task.instruction))
+    if method.goals == 'generated':
+        driver.until(lambda: ex.info is not None and ex.info['episode'] > episode
+                     and ex.info['instruction'] == task.instruction, 'the first subgoal', timeout=120.0)
+    ex.estop(False)
+    t0 = ex.now()
+    end = t0 + steps / CONTROL_RATE
+    try:
+        driver.until(lambda: ex.now() >= end or (ex.success and ex.success['task'] == rollout.task
+                                                  and ex.success['success']),
+                     'the rollout', timeout=steps / CONTROL_RATE * 20 + 60)
+    finally:
+        ex.estop(True)
+        if record is not None:
+            ex.recorder.stop()
+    success = bool(ex.success and ex.success['task'] == rollout.task and ex.success['success'])
+    return {'task': rollout.task, 'seed': rollout.seed, 'demo': rollout.demo, 'success': success,
+            'steps': round((ex.now() - t0) * CONTROL_RATE), 'requests': ex.requests,
+            'subgoals': len(ex.infos) if method.goals == 'generated' else ex.goal_index + 1}
+
+
+def read_results(path: Path) -> list[dict]:
+    if not path.exists():
+        return []
+    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+
+
+def evaluate_method(method: Method, rollouts: list[Rollout], demos: dict, encoder, args) -> list[dict]:
+    out = args.out / method.name
+    out.mkdir(parents=True, exist_ok=True)
+    results_path = out / 'results.jsonl'
+    done = {f'{r["task"]}/{r["seed"]}' for r in read_results(results_path)}
+    todo = [r for r in rollouts if r.key not in done]
+    if not todo:
+        return read_results(results_path)
+    log = open(out / 'graph.log', 'a')
+    graph = Graph(method_graph(method, args.camera, args.real_time_factor), domain=args.domain, out=log)
+    graph.start()
+    ex = Experimenter(parameter_overrides=[Parameter('use_sim_time', value=True)])
+    if args.record:
+        ex.recorder = RolloutRecorder(ex)
+    executor = SingleThreadedExecutor()
+    executor.add_node(ex)
+    driver = Driver(executor, ex)
+    try:
+        for i, rollout in enumerate(todo):
+            died = graph.exited()
+            if died:
+                raise RuntimeError(f'node {died[0]} died (code {died[1]}); see {out / "graph.log"}')
+            record = out / 'rollouts' / f'{rollout.task}_{rollout.seed}' if args.record else None
+            started = time.monotonic()
+            result = run_rollout(driver, ex, method, rollout, demos[rollout.demo], encoder, args.steps, record)
+            result.update(method=method.name, wall_s=round(time.monotonic() - started, 1))
+            with results_path.open('a') as f:
+                f.write(json.dumps(result) + '\n')
+            print(f'{method.name} {i + 1}/{len(todo)} {rollout.task} seed {rollout.seed}: '
+                  f'{"success" if result["success"] else "failure"} in {result.get("steps")} steps '
+                  f'({result["wall_s"]} s)', flush=True)
+    finally:
+        ex.estop(True)
+        executor.shutdown()
+        ex.destroy_node()
+        graph.stop()
+        log.close()
+    return read_results(results_path)
+
+
+def wilson(k: int, n: int) -> tuple[float, float]:
+    """95 % Wilson score interval of k successes in n."""
+    if n == 0:
+        return (0.0, 1.0)
+    z = 1.96
+    p = k / n
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z * np.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    return (max(0.0, centre - half), min(1.0, centre + half))
+
+
+def report(results: dict, args) -> str:
+    lines = [f'Single tasks: {args.steps} steps max, demos from {args.demos}, seed order as listed.', '',
+             '| method | success | 95 % CI | rollouts |', '|---|---|---|---|']
+    for name, rows in results.items():
+        k, n = sum(r['success'] for r in rows), len(rows)
+        lo, hi = wilson(k, n)
+        lines.append(f'| {name} ({METHODS[name].description}) | {100 * k / max(n, 1):.1f} % | '
+                     f'{100 * lo:.1f}-{100 * hi:.1f} % | {n} |')
+    task_names = sorted({r['task'] for rows in results.values() for r in rows})
+    lines += ['', '| task | ' + ' | '.join(results) + ' |', '|---|' + '---|' * len(results)]
+    for t in task_names:
+        cells = []
+        for rows in results.values():
+            mine = [r for r in rows if r['task'] == t]
+            cells.append(f'{sum(r["success"] for r in mine)}/{len(mine)}')
+        lines.append(f'| {t} | ' + ' | '.join(cells) + ' |')
+    return '\n'.join(lines) + '\n'
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
+    ap.add_argument('--demos', type=Path, default=Path('bags/eval'),
+                    help='evaluation demos (not trained on): each gives one rollout its scene and goals')
+    ap.add_argument('--methods', default='taksie,gt_subgoals,gt_final',
+                    help=f'comma-separated, from: {", ".join(METHODS)}')
+    ap.add_argument('--tasks', default='', help='comma-separated task names (default: every task in --demos)')
+    ap.add_argument('--per-task', type=int, default=0, help='rollouts per task (0: every demo)')
+    ap.add_argument('--steps', type=int, default=360)
+    ap.add_argument('--encoder', type=Path, default=Path('checkpoints/representation'))
+    ap.add_argument('--camera', type=int, default=96, help='camera size (px), as the demos')
+    ap.add_argument('--real-time-factor', type=float, default=1.0)
+    ap.add_argument('--domain', type=int, default=None)
+    ap.add_argument('--record', action='store_true', help='write each rollout as a bag')
+    ap.add_argument('--out', type=Path, default=Path('out/eval'))
+    args = ap.parse_args(argv)
+    names = [m for m in args.methods.split(',') if m]
+    bad = [m for m in names if m not in METHODS]
+    if bad:
+        ap.exit(2, f'evaluate: error: unknown methods {bad} (known: {", ".join(METHODS)})\n')
+    try:
+        encoder = representation.load_encoder(args.encoder)
+        eps = episodes.load_all(args.demos, log=lambda m: print(m, file=sys.stderr))
+    except (episodes.EpisodeError, ValueError, OSError) as err:
+        ap.exit(1, f'evaluate: error: {err}\n')
+    if not eps:
+        ap.exit(1, f'evaluate: error: no demos under {args.demos}\n')
+    wanted = set(args.tasks.split(',')) - {''}
+    rollouts, demos, per_task = [], {}, {}
+    for ep in sorted(eps, key=lambda e: e.name):
+        task, seed = ep.metadata.get('task'), ep.metadata.get('seed')
+        if task is None or seed is None or (wanted and task not in wanted):
+            continue
+        if args.per_task and per_task.get(task, 0) >= args.per_task:
+            continue
+        per_task[task] = per_task.get(task, 0) + 1
+        rollouts.append(Rollout(task, int(seed), ep.name))
+        demos[ep.name] = ep
+    if not rollouts:
+        ap.exit(1, 'evaluate: error: no demo with task and seed metadata matches\n')
+    print(f'evaluate: {len(rollouts)} rollouts over {len(per_task)} tasks, methods {", ".join(names)}', flush=True)
+    rclpy.init()
+    results = {}
+    try:
+        for name in names:
+            results[name] = evaluate_method(METHODS[name], rollouts, demos, encoder, args)
+    finally:
+        rclpy.try_shutdown()
+    text = report(results, args)
+    (args.out / 'report.md').write_text(text)
+    (args.out / 'report.json').write_text(json.dumps(results, indent=1) + '\n')
+    print(text)
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,16 @@
+# Parameters of `ros2 run taksie_policy node` (defaults). Use with
+#   --ros-args --params-file $(ros2 pkg prefix taksie_policy)/share/taksie_policy/config/policy.yaml
+policy:
+  ros__parameters:
+    checkpoint: "checkpoints/policy"  # a save_policy directory (config.json + model.safetensors)
+    control_rate: 15.0  # commands per second (Hz); the policy was trained on 15 Hz episodes
+    command_mode: "pose"  # pose: /target_pose (CRISP); twist: /servo_node/delta_twist_cmds (Servo)
+    input_timeout: 0.5  # camera / joint states / pose older than this holds the arm (s)
+    max_step: 0.015  # translation cap per control step (m)
+    max_rotation: 0.06  # rotation cap per control step (rad)
+    workspace_min: [0.15, -0.6, -0.16]  # workspace box in the base frame (m)
+    workspace_max: [0.8, 0.6, 0.35]
+    text_encoder: ""  # language checkpoints: CLIP directory; empty for MiniLM
+    image_topic: "/camera/color/image_raw"
+    frame_id: "base"
+    seed: 0
