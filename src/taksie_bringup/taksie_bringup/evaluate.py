@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from dataclasses import dataclass, field
@@ -231,6 +232,8 @@ def evaluate_method(method: Method, rollouts: list[Rollout], demos: dict, encode
     executor.add_node(ex)
     driver = Driver(executor, ex)
     try:
+        driver.until(lambda: ex.scene is not None and ex.tcp is not None and ex.gripper_width is not None,
+                     'the sim bridge to come up', timeout=180.0)
         for i, rollout in enumerate(todo):
             died = graph.exited()
             if died:
@@ -324,6 +327,8 @@ def main(argv=None) -> int:
     if not rollouts:
         ap.exit(1, 'evaluate: error: no demo with task and seed metadata matches\n')
     print(f'evaluate: {len(rollouts)} rollouts over {len(per_task)} tasks, methods {", ".join(names)}', flush=True)
+    if args.domain is not None:  # this process joins the graphs' domain
+        os.environ['ROS_DOMAIN_ID'] = str(args.domain)
     rclpy.init()
     results = {}
     try:

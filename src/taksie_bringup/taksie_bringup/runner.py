@@ -64,6 +64,12 @@ def _ros_value(value) -> str:
         return 'true' if value else 'false'
     if isinstance(value, (list, tuple)):
         return '[' + ','.join(_ros_value(v) for v in value) + ']'
+    if isinstance(value, str):
+        try:
+            plain = value != '' and yaml.safe_load(value) == value
+        except yaml.YAMLError:
+            plain = False
+        return value if plain else "'" + value.replace("'", "''") + "'"  # a string, as YAML reads it
     return str(value)
 
 

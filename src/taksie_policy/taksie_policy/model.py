@@ -183,11 +183,19 @@ def training_scheduler(config: PolicyConfig) -> DDPMScheduler:
                          clip_sample=False, prediction_type='epsilon')
 
 
+CLIP_STD = 4.0  # sampled chunks are clipped to +-4 standard deviations of the training actions
+
+
 def inference_scheduler(config: PolicyConfig) -> DDIMScheduler:
-    """DDIM over the training schedule: ``config.inference_steps`` deterministic steps."""
+    """DDIM over the training schedule: ``config.inference_steps`` deterministic steps.
+
+    The clean-chunk estimate is clipped at every step (to ``CLIP_STD`` in normalised units): at the
+    first step of the cosine schedule alpha_bar is about 0, so the estimate divides the noise
+    prediction's error by about 0 (measured: 0.3-2.4 m "steps" from a half-trained model unclipped).
+    """
     return DDIMScheduler(num_train_timesteps=config.num_train_timesteps, beta_schedule='squaredcos_cap_v2',
-                         clip_sample=False, prediction_type='epsilon', set_alpha_to_one=True,
-                         timestep_spacing='trailing')
+                         clip_sample=True, clip_sample_range=CLIP_STD, prediction_type='epsilon',
+                         set_alpha_to_one=True, timestep_spacing='trailing')
 
 
 def diffusion_loss(model: DiffusionPolicy, scheduler: DDPMScheduler, obs: torch.Tensor,
