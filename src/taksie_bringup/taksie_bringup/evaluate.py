@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import signal
 import sys
 import time
 from dataclasses import dataclass, field
@@ -30,6 +31,7 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import Image
 from std_msgs.msg import Bool, Float32, Float64, String
+from std_srvs.srv import Trigger
 
 from taksie_common import bags, tasks
 from taksie_common import contract as c
@@ -38,7 +40,7 @@ from taksie_common.qos import profile
 from taksie_demos.operator_node import DemoClient, Driver, start_scene
 from taksie_learning import episodes, representation, subgoals
 
-from .runner import Graph, NodeSpec
+from .runner import Graph, GraphError, NodeSpec, parse_set
 
 CONTROL_RATE = 15.0
 
@@ -83,7 +85,7 @@ class Rollout:
         return f'{self.task}/{self.seed}'
 
 
-def method_graph(method: Method, camera: int, real_time_factor: float) -> list[NodeSpec]:
+def method_graph(method: Method, camera: int, real_time_factor: float, overrides: dict | None = None) -> list[NodeSpec]:
     sim = {'use_sim_time': True}
     nodes = [NodeSpec('sim_bridge', 'taksie_sim_bridge', 'node',
                       {'camera_width': camera, 'camera_height': camera, 'real_time_factor': real_time_factor})]
@@ -92,6 +94,11 @@ def method_graph(method: Method, camera: int, real_time_factor: float) -> list[N
     if method.evaluator is not None:
         nodes.append(NodeSpec('evaluator', 'taksie_evaluator', 'node', {**sim, **method.evaluator}))
     nodes.append(NodeSpec('policy', 'taksie_policy', 'node', {**sim, **method.policy}))
+    for key, value in (overrides or {}).items():
+        name, _, param = key.partition('.')
+        for spec in nodes:
+            if spec.name == name:
+                spec.parameters[param] = value
     return nodes
 
 
@@ -101,6 +108,7 @@ class Experimenter(DemoClient):
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
         self.pub_command = self.create_publisher(String, c.COMMAND.topic, profile(c.COMMAND))
+        self.recover = self.create_client(Trigger, c.ERROR_RECOVERY[0])
         self.pub_estop = self.create_publisher(Bool, c.ESTOP.topic, profile(c.ESTOP))
         self.pub_subgoal = self.create_publisher(Image, c.SUBGOAL.topic, profile(c.SUBGOAL))
         self.pub_info = self.create_publisher(String, c.SUBGOAL_INFO.topic, profile(c.SUBGOAL_INFO))
@@ -155,7 +163,7 @@ class RolloutRecorder:
     def start(self, path: Path) -> None:
         self.writer = bags.BagWriter(path, storage='mcap')
         for stream, _ in self.TOPICS:
-            self.writer.add_topic(stream.topic, stream.msgtype, stream.qos)
+            self.writer.add_topic(stream.topic, stream.msg_type, stream.qos)
 
     def stop(self) -> None:
         if self.writer is not None:
@@ -174,8 +182,10 @@ def run_rollout(driver: Driver, ex: Experimenter, method: Method, rollout: Rollo
     task = tasks.get(rollout.task)
     ex.estop(True)
     ex.goals = None
+    driver.sim_sleep(0.3)  # the policy's hold command lands before the reset, not after it
     if start_scene(driver, rollout.task, rollout.seed) is None:
         return {'task': rollout.task, 'seed': rollout.seed, 'success': False, 'reason': 'cannot arrange'}
+    driver.call(ex.recover, Trigger.Request(), 'error recovery')  # a reflex must not outlive its rollout
     ex.success = None
     ex.pub_task.publish(String(data=rollout.task))
     driver.until(lambda: ex.success is not None and ex.success['task'] == rollout.task, 'the task to start')
@@ -223,7 +233,8 @@ def evaluate_method(method: Method, rollouts: list[Rollout], demos: dict, encode
     if not todo:
         return read_results(results_path)
     log = open(out / 'graph.log', 'a')
-    graph = Graph(method_graph(method, args.camera, args.real_time_factor), domain=args.domain, out=log)
+    graph = Graph(method_graph(method, args.camera, args.real_time_factor, args.overrides), domain=args.domain,
+                  out=log)
     graph.start()
     ex = Experimenter(parameter_overrides=[Parameter('use_sim_time', value=True)])
     if args.record:
@@ -248,11 +259,13 @@ def evaluate_method(method: Method, rollouts: list[Rollout], demos: dict, encode
                   f'{"success" if result["success"] else "failure"} in {result.get("steps")} steps '
                   f'({result["wall_s"]} s)', flush=True)
     finally:
-        ex.estop(True)
-        executor.shutdown()
-        ex.destroy_node()
-        graph.stop()
-        log.close()
+        try:
+            ex.estop(True)
+            executor.shutdown()
+            ex.destroy_node()
+        finally:  # rclpy's own SIGINT / SIGTERM handler may have shut the context down first
+            graph.stop()
+            log.close()
     return read_results(results_path)
 
 
@@ -300,8 +313,14 @@ def main(argv=None) -> int:
     ap.add_argument('--real-time-factor', type=float, default=1.0)
     ap.add_argument('--domain', type=int, default=None)
     ap.add_argument('--record', action='store_true', help='write each rollout as a bag')
+    ap.add_argument('--set', action='append', default=[], metavar='NODE.PARAM=VALUE',
+                    help='override a node parameter in every method graph, e.g. policy.command_mode=twist')
     ap.add_argument('--out', type=Path, default=Path('out/eval'))
     args = ap.parse_args(argv)
+    try:
+        args.overrides = parse_set(args.set)
+    except GraphError as err:
+        ap.exit(2, f'evaluate: error: {err}\n')
     names = [m for m in args.methods.split(',') if m]
     bad = [m for m in names if m not in METHODS]
     if bad:
@@ -327,6 +346,7 @@ def main(argv=None) -> int:
     if not rollouts:
         ap.exit(1, 'evaluate: error: no demo with task and seed metadata matches\n')
     print(f'evaluate: {len(rollouts)} rollouts over {len(per_task)} tasks, methods {", ".join(names)}', flush=True)
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))  # stop the graph on the way out
     if args.domain is not None:  # this process joins the graphs' domain
         os.environ['ROS_DOMAIN_ID'] = str(args.domain)
     rclpy.init()

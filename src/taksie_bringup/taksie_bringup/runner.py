@@ -199,7 +199,7 @@ class Graph:
         self.stop()
 
 
-def _parse_set(items: list[str]) -> dict:
+def parse_set(items: list[str]) -> dict:
     out = {}
     for item in items:
         key, sep, value = item.partition('=')
@@ -217,7 +217,7 @@ def main(argv=None) -> int:
     ap.add_argument('--domain', type=int, default=None, help='ROS_DOMAIN_ID for every node')
     args = ap.parse_args(argv)
     try:
-        specs = load_graph(args.config, _parse_set(args.set))
+        specs = load_graph(args.config, parse_set(args.set))
         graph = Graph(specs, domain=args.domain)
         graph.start()
     except (GraphError, FileNotFoundError) as err:
