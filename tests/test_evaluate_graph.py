@@ -24,6 +24,7 @@ def test_a_rollout_over_the_graph_is_recorded_counted_and_not_rerun(tmp_path):
     assert '| open_drawer | ' in report and ('1/1' in report) == rows[0]['success']
     bag = tmp_path / 'gt_final' / 'rollouts' / f'open_drawer_{rows[0]["seed"]}'
     assert (bag / 'metadata.yaml').exists()
+    assert Path(rows[0]['filmstrip']).stat().st_size > 1000
     log = (tmp_path / 'gt_final' / 'graph.log').read_text()
     assert '[policy]' in log and '[sim_bridge]' in log
     again = run(tmp_path)

@@ -40,6 +40,7 @@ from taksie_common.qos import profile
 from taksie_demos.operator_node import DemoClient, Driver, start_scene
 from taksie_learning import episodes, representation, subgoals
 
+from .filmstrip import filmstrip
 from .runner import Graph, GraphError, NodeSpec, parse_set
 
 CONTROL_RATE = 15.0
@@ -253,6 +254,11 @@ def evaluate_method(method: Method, rollouts: list[Rollout], demos: dict, encode
             started = time.monotonic()
             result = run_rollout(driver, ex, method, rollout, demos[rollout.demo], encoder, args.steps, record)
             result.update(method=method.name, wall_s=round(time.monotonic() - started, 1))
+            if record is not None and record.exists():
+                verdict = 'success' if result['success'] else 'failure'
+                result['filmstrip'] = str(filmstrip(record, out / 'filmstrips' / f'{record.name}.png', title=(
+                    f'{method.name}: "{tasks.get(rollout.task).instruction}" seed {rollout.seed}, {verdict} '
+                    f'(top: camera, bottom: subgoal in force)')))
             with results_path.open('a') as f:
                 f.write(json.dumps(result) + '\n')
             print(f'{method.name} {i + 1}/{len(todo)} {rollout.task} seed {rollout.seed}: '
