@@ -24,6 +24,7 @@ setup(
         'console_scripts': [
             'graph = taksie_bringup.runner:main',
             'evaluate = taksie_bringup.evaluate:main',
+            'say = taksie_bringup.say:main',
         ],
     },
 )

@@ -22,6 +22,7 @@ nodes:
     parameters:
       use_sim_time: true
       encoder: checkpoints/representation
+      lambda: 60  # our keyframes are a median 56 steps apart (the paper's 20 fits its 16)
   - name: policy
     package: taksie_policy
     executable: node

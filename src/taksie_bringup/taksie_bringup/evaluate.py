@@ -57,21 +57,25 @@ class Method:
 
 
 FIXED = {'delta': 1.0, 'lambda': 20}  # never "reached": a new subgoal every 20 steps (SuSIE)
+# The paper's lambda = 20 fits its 16-step keyframe intervals; the released rule gives ours a median
+# interval of 56 steps (p75 94) on these demos, so a subgoal may be held 60 steps before a new one.
+PROGRESS = {'lambda': 60}
 METHODS = {m.name: m for m in (
     Method('taksie', 'TaKSIE: progress keyframes, evaluator, progress encoder, negative prompts',
-           'generated', {}, {}),
+           'generated', {}, PROGRESS),
     Method('fixed20', 'SuSIE-style: fixed-interval generator, a subgoal every 20 steps', 'generated',
            {'checkpoint': 'checkpoints/generator_fixed20'}, FIXED),
     Method('gt_subgoals', "ground-truth subgoals: the demo's keyframes, advanced by the evaluator",
-           'keyframes', None, {}),
+           'keyframes', None, PROGRESS),
     Method('gt_final', "ground-truth final goal only: the demo's last frame", 'final'),
     Method('lcbc', 'language-conditioned policy (D-LCBC), no subgoals', 'language',
            policy={'checkpoint': 'checkpoints/policy_lcbc'}),
     Method('no_evaluator', 'TaKSIE without the progress evaluator: a new subgoal every 20 steps',
            'generated', {}, FIXED),
     Method('no_progress', 'TaKSIE without the progress encoder (empty history)', 'generated',
-           {'progress': False}, {}),
-    Method('no_negative', 'TaKSIE without negative prompts', 'generated', {'negative_prompts': False}, {}),
+           {'progress': False}, PROGRESS),
+    Method('no_negative', 'TaKSIE without negative prompts', 'generated', {'negative_prompts': False},
+           PROGRESS),
 )}
 
 
