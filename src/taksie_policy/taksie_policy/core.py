@@ -21,11 +21,18 @@ from .model import DiffusionPolicy, images_to_input, inference_scheduler
 
 
 class ChunkBuffer:
-    """Predictions of overlapping chunks; :meth:`action` averages those that cover a step."""
+    """Predictions of overlapping chunks; :meth:`action` averages those that cover a step.
 
-    def __init__(self, chunk: int) -> None:
+    The gripper changes state only when the averaged command crosses ``gripper_hysteresis`` the
+    other way (sampled gripper values scatter around 0 mid-motion; the sign alone chattered open /
+    closed from one step to the next in the sim).
+    """
+
+    def __init__(self, chunk: int, gripper_hysteresis: float = 0.5) -> None:
         self.chunk = chunk
+        self.hysteresis = gripper_hysteresis
         self._chunks: deque = deque(maxlen=chunk)  # (first step, (C, 7) actions)
+        self._gripper = 1.0  # open until told otherwise
 
     def clear(self) -> None:
         self._chunks.clear()
@@ -42,7 +49,9 @@ class ChunkBuffer:
         if not hits:
             return None
         mean = np.mean(hits, axis=0)
-        mean[6] = 1.0 if mean[6] >= 0 else -1.0
+        if mean[6] * self._gripper < 0 and abs(mean[6]) >= self.hysteresis:
+            self._gripper = -self._gripper
+        mean[6] = self._gripper
         return mean
 
 

@@ -74,12 +74,23 @@ def test_chunk_averaging_means_every_prediction_for_a_step():
         buf.add(step, chunk)
     # step 5 is covered by the chunks made at 2, 3, 4, 5
     assert buf.action(5)[0] == pytest.approx(3.5)
-    assert buf.action(5)[6] in (1.0, -1.0)
+    assert buf.action(5)[6] == 1.0  # votes +1, -1, +1, -1: the mean 0 does not switch the gripper
     assert buf.action(7)[0] == pytest.approx(4.5)  # chunks made at 4 and 5 reach step 7
     assert buf.action(8)[0] == pytest.approx(5.0)  # only the newest reaches step 8
     assert buf.action(9) is None
     with pytest.raises(ValueError, match=r'\(4, 7\)'):
         buf.add(6, np.zeros((3, 7)))
+
+
+def test_the_gripper_switches_only_past_the_hysteresis():
+    buf = ChunkBuffer(1)
+    seen = []
+    for g in (0.3, -0.3, -0.4, -0.6, -0.2, 0.4, 0.7, 0.1):
+        chunk = np.zeros((1, 7))
+        chunk[0, 6] = g
+        buf.add(len(seen), chunk)
+        seen.append(buf.action(len(seen))[6])
+    assert seen == [1, 1, 1, -1, -1, -1, 1, 1]
 
 
 def test_runner_averages_over_its_own_steps(tiny_config):
