@@ -18,7 +18,9 @@ from torch.nn import functional as F
 @dataclass(frozen=True)
 class WindowConfig:
     k_min: int = 8  # CALVIN 8..20 (ALGORITHM.md)
-    k_max: int = 20
+    # Our keyframes are a median 56 steps apart (released rule on these demos, p75 94), so the
+    # policy must reach goals that far: trained on 8..20, it stalled short of farther goals.
+    k_max: int = 64
     k_delta: int = 4
     chunk: int = 4
 
