@@ -26,6 +26,7 @@ from pathlib import Path
 
 import numpy as np
 import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
@@ -114,6 +115,9 @@ class Experimenter(DemoClient):
         super().__init__(**kwargs)
         self.pub_command = self.create_publisher(String, c.COMMAND.topic, profile(c.COMMAND))
         self.recover = self.create_client(Trigger, c.ERROR_RECOVERY[0])
+        self.reflex = None  # the robot's current errors while it is in a reflex (the real FR3's too)
+        self.create_subscription(DiagnosticArray, c.DIAGNOSTICS.topic, self._on_diagnostics,
+                                 profile(c.DIAGNOSTICS))
         self.pub_estop = self.create_publisher(Bool, c.ESTOP.topic, profile(c.ESTOP))
         self.pub_subgoal = self.create_publisher(Image, c.SUBGOAL.topic, profile(c.SUBGOAL))
         self.pub_info = self.create_publisher(String, c.SUBGOAL_INFO.topic, profile(c.SUBGOAL_INFO))
@@ -131,6 +135,13 @@ class Experimenter(DemoClient):
         if info.get('source') != 'experimenter':
             self.info = info
             self.infos.append(info)
+
+    def _on_diagnostics(self, msg):
+        for status in msg.status:
+            values = {kv.key: kv.value for kv in status.values}
+            if 'robot_mode' in values:
+                reflex = values['robot_mode'] == 'reflex'
+                self.reflex = (values.get('current_errors') or 'reflex') if reflex else None
 
     def _on_request(self, msg):
         self.requests += 1
@@ -191,6 +202,7 @@ def run_rollout(driver: Driver, ex: Experimenter, method: Method, rollout: Rollo
     if start_scene(driver, rollout.task, rollout.seed) is None:
         return {'task': rollout.task, 'seed': rollout.seed, 'success': False, 'reason': 'cannot arrange'}
     driver.call(ex.recover, Trigger.Request(), 'error recovery')  # a reflex must not outlive its rollout
+    ex.reflex = None
     ex.success = None
     ex.pub_task.publish(String(data=rollout.task))
     driver.until(lambda: ex.success is not None and ex.success['task'] == rollout.task, 'the task to start')
@@ -210,8 +222,8 @@ def run_rollout(driver: Driver, ex: Experimenter, method: Method, rollout: Rollo
     t0 = ex.now()
     end = t0 + steps / CONTROL_RATE
     try:
-        driver.until(lambda: ex.now() >= end or (ex.success and ex.success['task'] == rollout.task
-                                                  and ex.success['success']),
+        driver.until(lambda: ex.now() >= end or ex.reflex is not None
+                     or (ex.success and ex.success['task'] == rollout.task and ex.success['success']),
                      'the rollout', timeout=steps / CONTROL_RATE * 20 + 60)
     finally:
         ex.estop(True)
@@ -219,7 +231,8 @@ def run_rollout(driver: Driver, ex: Experimenter, method: Method, rollout: Rollo
             ex.recorder.stop()
     success = bool(ex.success and ex.success['task'] == rollout.task and ex.success['success'])
     return {'task': rollout.task, 'seed': rollout.seed, 'demo': rollout.demo, 'success': success,
-            'steps': round((ex.now() - t0) * CONTROL_RATE), 'requests': ex.requests,
+            'steps': round((ex.now() - t0) * CONTROL_RATE), 'reflex': None if success else ex.reflex,
+            'requests': ex.requests,
             'subgoals': len(ex.infos) if method.goals == 'generated' else ex.goal_index + 1}
 
 
@@ -266,7 +279,8 @@ def evaluate_method(method: Method, rollouts: list[Rollout], demos: dict, encode
             with results_path.open('a') as f:
                 f.write(json.dumps(result) + '\n')
             print(f'{method.name} {i + 1}/{len(todo)} {rollout.task} seed {rollout.seed}: '
-                  f'{"success" if result["success"] else "failure"} in {result.get("steps")} steps '
+                  f'{"success" if result["success"] else "failure"} in {result.get("steps")} steps'
+                  f'{" (reflex: " + result["reflex"] + ")" if result.get("reflex") else ""} '
                   f'({result["wall_s"]} s)', flush=True)
     finally:
         try:
@@ -292,12 +306,13 @@ def wilson(k: int, n: int) -> tuple[float, float]:
 
 def report(results: dict, args) -> str:
     lines = [f'Single tasks: {args.steps} steps max, demos from {args.demos}, seed order as listed.', '',
-             '| method | success | 95 % CI | rollouts |', '|---|---|---|---|']
+             '| method | success | 95 % CI | rollouts | ended by a reflex |', '|---|---|---|---|---|']
     for name, rows in results.items():
         k, n = sum(r['success'] for r in rows), len(rows)
         lo, hi = wilson(k, n)
+        reflexes = sum(bool(r.get('reflex')) for r in rows)
         lines.append(f'| {name} ({METHODS[name].description}) | {100 * k / max(n, 1):.1f} % | '
-                     f'{100 * lo:.1f}-{100 * hi:.1f} % | {n} |')
+                     f'{100 * lo:.1f}-{100 * hi:.1f} % | {n} | {reflexes} |')
     task_names = sorted({r['task'] for rows in results.values() for r in rows})
     lines += ['', '| task | ' + ' | '.join(results) + ' |', '|---|' + '---|' * len(results)]
     for t in task_names:

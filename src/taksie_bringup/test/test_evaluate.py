@@ -25,9 +25,10 @@ def test_wilson_interval():
 def test_report_counts_successes_per_method_and_task():
     class Args:
         steps, demos = 360, 'bags/eval'
-    rows = {'taksie': [{'task': 'open_drawer', 'success': True}, {'task': 'open_drawer', 'success': False},
+    rows = {'taksie': [{'task': 'open_drawer', 'success': True},
+                       {'task': 'open_drawer', 'success': False, 'reflex': 'cartesian_reflex'},
                        {'task': 'turn_on_led', 'success': True}],
             'gt_final': [{'task': 'open_drawer', 'success': False}, {'task': 'turn_on_led', 'success': False}]}
     text = report(rows, Args)
-    assert '| taksie (' in text and '66.7 %' in text and '| 3 |' in text
+    assert '| taksie (' in text and '66.7 %' in text and '| 3 | 1 |' in text and '| 2 | 0 |' in text
     assert '| open_drawer | 1/2 | 0/1 |' in text and '| turn_on_led | 1/1 | 0/1 |' in text
