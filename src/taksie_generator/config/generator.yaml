@@ -12,3 +12,4 @@ generator:
     negative_prompts: true  # antonym negative prompts from the task table
     progress: true  # feed the progress history to the GRU (false: the ablation)
     image_topic: "/camera/color/image_raw"
+    threads: 1  # torch CPU threads; 1 leaves a core to the policy (0: torch's default)

@@ -18,6 +18,7 @@ import json
 import threading
 from dataclasses import dataclass
 
+import torch
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Image
@@ -46,6 +47,8 @@ PARAMETERS = {
     'negative_prompts': (True, text_param('antonym negative prompts from the task table')),
     'progress': (True, text_param('feed the progress history to the GRU (false: the ablation)')),
     'image_topic': (c.CAMERA_IMAGE.topic, text_param('camera image topic')),
+    'threads': (1, int_param(0, 256, 'torch CPU threads for sampling; 0 keeps torch\'s default. One '
+                                     'leaves the other core of a 2-core machine to the policy')),
 }
 
 
@@ -61,6 +64,8 @@ class GeneratorNode(Node):
         for name, (default, descriptor) in PARAMETERS.items():
             self.declare_parameter(name, default, descriptor)
         p = {name: self.get_parameter(name).value for name in PARAMETERS}
+        if p['threads']:
+            torch.set_num_threads(p['threads'])
         model = load_generator(p['checkpoint'])
         self.planner = SubgoalPlanner(
             model, representation.load_encoder(p['encoder']), text_encoder_for(model.config, p['text_encoder']),
@@ -160,6 +165,7 @@ class GeneratorNode(Node):
         with self._cv:
             if self._stale(job.episode):
                 return
+            self._busy = False  # a request that answers this subgoal must find the worker free
             self.pub_subgoal.publish(convert.rgb_to_image(goal.image, stamp, frame_id))
             self.pub_info.publish(String(data=json.dumps({
                 'episode': job.episode, 'index': goal.index, 'instruction': goal.instruction,

@@ -14,3 +14,4 @@ policy:
     image_topic: "/camera/color/image_raw"
     frame_id: "base"
     seed: 0
+    threads: 1  # torch CPU threads (0: torch's default)

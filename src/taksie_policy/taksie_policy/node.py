@@ -18,6 +18,7 @@ produced an unsafe action.
 from __future__ import annotations
 
 import numpy as np
+import torch
 from geometry_msgs.msg import PoseStamped, TwistStamped
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
@@ -46,6 +47,8 @@ PARAMETERS = {
     'image_topic': (c.CAMERA_IMAGE.topic, text_param('camera image topic')),
     'frame_id': ('base', text_param('frame of the commands')),
     'seed': (0, int_param(0, 2 ** 31 - 1, 'seed of the sampling noise')),
+    'threads': (1, int_param(0, 256, 'torch CPU threads; 0 keeps torch\'s default. More threads than '
+                                     'free cores stall the 15 Hz stream when the generator is busy')),
 }
 
 
@@ -55,6 +58,8 @@ class PolicyNode(Node):
         for name, (default, descriptor) in PARAMETERS.items():
             self.declare_parameter(name, default, descriptor)
         p = {name: self.get_parameter(name).value for name in PARAMETERS}
+        if p['threads']:
+            torch.set_num_threads(p['threads'])
         if p['command_mode'] not in ('pose', 'twist'):
             raise ValueError(f"command_mode: 'pose' or 'twist', got {p['command_mode']!r}")
         self.safety = SafetyConfig(max_step=p['max_step'], max_rotation=p['max_rotation'],
