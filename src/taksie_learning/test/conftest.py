@@ -13,6 +13,10 @@ from taksie_common import convert
 from taksie_common.bags import BagWriter
 from taksie_learning.episodes import EpisodeTopics
 
+from taksie_common.testing import own_domain
+
+own_domain('taksie_learning')
+
 torch.set_num_threads(1)
 
 
