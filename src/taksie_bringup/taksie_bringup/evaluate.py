@@ -263,6 +263,10 @@ def evaluate_method(method: Method, rollouts: list[Rollout], demos: dict, encode
     try:
         driver.until(lambda: ex.scene is not None and ex.tcp is not None and ex.gripper_width is not None,
                      'the sim bridge to come up', timeout=180.0)
+        driver.until(lambda: ex.pub_estop.get_subscription_count() > 0
+                     and (method.generator is None or ex.count_publishers(c.SUBGOAL_INFO.topic) > 1)
+                     and (method.evaluator is None or ex.count_publishers(c.SUBGOAL_REQUEST.topic) > 0),
+                     f'the {method.name} nodes to come up', timeout=180.0)
         for i, rollout in enumerate(todo):
             died = graph.exited()
             if died:
