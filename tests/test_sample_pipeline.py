@@ -58,3 +58,15 @@ def test_generator_trains_in_two_stages_on_the_sample_bags_and_resumes(tmp_path)
     wrong = ros2run('taksie_generator', 'train', *common, '--out', tmp_path / 's2', '--stage', '1',
                     '--steps', '4')
     assert wrong.returncode == 1 and 'stage 2 run' in wrong.stderr
+
+
+def test_policy_trains_on_the_sample_bags_and_resumes(tmp_path):
+    common = ['--bags', SAMPLE, '--batch', '8', '--no-progress', '--no-cache', '--val-every', '2',
+              '--checkpoint-every', '2', '--out', tmp_path / 'p']
+    first = ros2run('taksie_policy', 'train', *common, '--steps', '2')
+    assert first.returncode == 0, first.stderr[-2000:]
+    metrics = json.loads(first.stdout.strip().splitlines()[-1])
+    assert metrics['step'] == 2 and metrics['val'] is not None and metrics['held_out'] >= 1
+    assert (tmp_path / 'p' / 'model.safetensors').exists() and (tmp_path / 'p' / 'train' / 'loss.png').exists()
+    resumed = ros2run('taksie_policy', 'train', *common, '--steps', '4')
+    assert resumed.returncode == 0 and json.loads(resumed.stdout.strip().splitlines()[-1])['step'] == 4
