@@ -42,7 +42,7 @@ from taksie_demos.operator_node import DemoClient, Driver, start_scene
 from taksie_learning import episodes, representation, subgoals
 
 from .filmstrip import filmstrip
-from .runner import Graph, GraphError, NodeSpec, parse_set
+from .runner import Graph, GraphError, NodeSpec, apply_overrides, parse_set
 
 CONTROL_RATE = 15.0
 
@@ -100,11 +100,7 @@ def method_graph(method: Method, camera: int, real_time_factor: float, overrides
     if method.evaluator is not None:
         nodes.append(NodeSpec('evaluator', 'taksie_evaluator', 'node', {**sim, **method.evaluator}))
     nodes.append(NodeSpec('policy', 'taksie_policy', 'node', {**sim, **method.policy}))
-    for key, value in (overrides or {}).items():
-        name, _, param = key.partition('.')
-        for spec in nodes:
-            if spec.name == name:
-                spec.parameters[param] = value
+    apply_overrides(nodes, overrides or {}, strict=False)  # a method may lack the node named
     return nodes
 
 

@@ -119,13 +119,19 @@ def parse_graph(doc, *, base: Path = Path('.'), overrides: dict | None = None) -
                 raise GraphError(f'nodes[{i}] ({name}): params_file {params_file} does not exist')
         specs.append(NodeSpec(name, entry['package'], entry['executable'], dict(entry.get('parameters') or {}),
                               dict(entry.get('remappings') or {}), params_file))
-    for key, value in (overrides or {}).items():
+    apply_overrides(specs, overrides or {})
+    return specs
+
+
+def apply_overrides(specs: list[NodeSpec], overrides: dict, *, strict: bool = True) -> None:
+    """Set ``node.param`` -> value on the named nodes; an unknown node raises unless not ``strict``."""
+    for key, value in overrides.items():
         node, _, param = key.partition('.')
         match = [s for s in specs if s.name == node]
-        if not match or not param:
+        if not param or (strict and not match):
             raise GraphError(f'--set {key}: no node {node!r} (nodes: {", ".join(s.name for s in specs)})')
-        match[0].parameters[param] = value
-    return specs
+        for spec in match:
+            spec.parameters[param] = value
 
 
 def load_graph(name: str, overrides: dict | None = None) -> list[NodeSpec]:

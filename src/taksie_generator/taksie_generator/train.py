@@ -84,11 +84,11 @@ def prepare(eps: list, encoder, text, size: int, *, interval: int = 0) -> Data:
 
 def batch_tensors(data: Data, cfg: TrainConfig, gcfg: GeneratorConfig, rng: np.random.Generator,
                   null: tuple, pairs: list, frames_index: list) -> tuple:
-    """(target, current, tokens, mask, history, history_len) for one training batch."""
+    """(target, current, tokens, mask, history, history_len) for one training batch (current None in stage 1)."""
     if cfg.stage == 1:
         picks = [frames_index[i] for i in rng.integers(len(frames_index), size=cfg.batch)]
         target = images_to_tensor(np.stack([data.frames[e][t] for e, t in picks]))
-        current = torch.zeros_like(target)
+        current = None  # stage 1 drops the image: zeros in the model's space (see train)
         tokens = null[0].expand(cfg.batch, *null[0].shape).clone()
         mask = null[1].expand(cfg.batch, *null[1].shape).clone()
         history = torch.zeros(cfg.batch, 1, gcfg.feature_dim)
