@@ -84,7 +84,7 @@ def prepare(eps: list, encoder, text, size: int, *, interval: int = 0) -> Data:
 
 def batch_tensors(data: Data, cfg: TrainConfig, gcfg: GeneratorConfig, rng: np.random.Generator,
                   null: tuple, pairs: list, frames_index: list) -> tuple:
-    """(target, current, tokens, mask, history, history_len) for one training batch (current None in stage 1)."""
+    """(target, current or None in stage 1, tokens, mask, history, history_len) for one batch."""
     if cfg.stage == 1:
         picks = [frames_index[i] for i in rng.integers(len(frames_index), size=cfg.batch)]
         target = images_to_tensor(np.stack([data.frames[e][t] for e, t in picks]))
