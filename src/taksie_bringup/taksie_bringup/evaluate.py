@@ -1,6 +1,7 @@
 """`ros2 run taksie_bringup evaluate`: closed-loop rollouts of TaKSIE and its baselines over ROS.
 
     evaluate --demos bags/eval --methods taksie,gt_subgoals,gt_final --out out/eval
+    evaluate --methods taksie,lcbc --per-task 1 --chains 20 --workers 2
 
 Every rollout starts from the scene of one evaluation demo (its task and seed, arranged exactly as
 the scripted operator arranged it) and runs up to --steps control steps (15 Hz, sim time); success
@@ -10,8 +11,16 @@ scene, starts the task, sends the command, releases the e-stop for the rollout a
 For ground-truth goal methods it also answers the evaluator's requests with the demo's own keyframes
 (the released rule on M) or shows the demo's final frame.
 
-Results go to --out/<method>/results.jsonl, one line per rollout; a rerun skips rollouts already
-there. `--record` also writes each rollout as a bag (camera, subgoals, commands, progress).
+A chain (`--chains N`, CALVIN's LH-MTLC) starts from the random scene of its seed, samples 5 tasks
+from it (`taksie_common.chains`: preconditions hold in sequence, categories distinct), and runs
+them one after the other without a reset; the first failure ends it. Chains need no demo, so the
+ground-truth goal methods skip them.
+
+Results go to --out/<method>/results.jsonl (single tasks) and chains.jsonl, one line per rollout or
+chain; a rerun skips what is already there. `--workers N` runs N graphs at once, each on its own ROS
+domain and with every N-th rollout. --out/report.md holds the tables, chains.png the success
+against chain position. `--record` also writes each rollout as a bag (camera, subgoals, commands,
+progress) and a filmstrip.
 """
 from __future__ import annotations
 
@@ -19,8 +28,10 @@ import argparse
 import json
 import os
 import signal
+import subprocess
 import sys
 import time
+import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -34,17 +45,19 @@ from sensor_msgs.msg import Image
 from std_msgs.msg import Bool, Float32, Float64, String
 from std_srvs.srv import Trigger
 
-from taksie_common import bags, tasks
+from taksie_common import bags, chains, tasks
 from taksie_common import contract as c
 from taksie_common import convert
 from taksie_common.qos import profile
-from taksie_demos.operator_node import DemoClient, Driver, start_scene
+from taksie_demos.operator_node import SETTLE_START, DemoClient, Driver, start_scene
 from taksie_learning import episodes, representation, subgoals
 
 from .filmstrip import filmstrip
 from .runner import Graph, GraphError, NodeSpec, apply_overrides, parse_set
 
 CONTROL_RATE = 15.0
+CHAIN_LENGTH = 5
+CHAIN_GOALS = ('generated', 'language')  # chains need no demo: its scene is random
 
 
 @dataclass(frozen=True)
@@ -89,6 +102,25 @@ class Rollout:
     @property
     def key(self) -> str:
         return f'{self.task}/{self.seed}'
+
+
+@dataclass(frozen=True)
+class Chain:
+    seed: int  # of the random scene, and of the chain sampled from it
+    length: int = 5
+
+    @property
+    def key(self) -> str:
+        return f'chain/{self.seed}'
+
+
+def chain_seeds(n: int, seed: int) -> list[int]:
+    """``n`` scene seeds for chains, stable per (seed, index) and apart from the demos' seeds."""
+    return [zlib.crc32(f'{seed}/chain/{i}'.encode()) & 0x7FFFFFFF for i in range(n)]
+
+
+def row_key(row: dict) -> str:
+    return f'chain/{row["chain"]}' if 'chain' in row else f'{row["task"]}/{row["seed"]}'
 
 
 def method_graph(method: Method, camera: int, real_time_factor: float, overrides: dict | None = None) -> list[NodeSpec]:
@@ -189,26 +221,32 @@ def demo_goals(demo: episodes.Episode, encoder) -> tuple[np.ndarray, np.ndarray]
     return demo.frames[keys], demo.frames[-1:]
 
 
-def run_rollout(driver: Driver, ex: Experimenter, method: Method, rollout: Rollout, demo, encoder,
-                steps: int, record: Path | None = None) -> dict:
-    task = tasks.get(rollout.task)
+def _quiet(driver: Driver, ex: Experimenter) -> None:
+    """E-stop engaged and no goals served: the policy's hold lands before the scene changes."""
     ex.estop(True)
     ex.goals = None
-    driver.sim_sleep(0.3)  # the policy's hold command lands before the reset, not after it
-    if start_scene(driver, rollout.task, rollout.seed) is None:
-        return {'task': rollout.task, 'seed': rollout.seed, 'success': False, 'reason': 'cannot arrange'}
+    driver.sim_sleep(0.3)
+
+
+def _recover(driver: Driver, ex: Experimenter) -> None:
     driver.call(ex.recover, Trigger.Request(), 'error recovery')  # a reflex must not outlive its rollout
     ex.reflex = None
+
+
+def attempt(driver: Driver, ex: Experimenter, method: Method, task_name: str, steps: int,
+            goals: np.ndarray | None = None) -> dict:
+    """One task from the scene as it stands: the bridge starts judging it, the command goes out
+    (and the demo's goals are served, for ground-truth methods), the e-stop is released, and the
+    attempt ends at success, after ``steps`` control steps, or at a reflex; the e-stop is engaged
+    again after it."""
+    task = tasks.get(task_name)
     ex.success = None
-    ex.pub_task.publish(String(data=rollout.task))
-    driver.until(lambda: ex.success is not None and ex.success['task'] == rollout.task, 'the task to start')
-    if record is not None:
-        ex.recorder.start(record)
+    ex.pub_task.publish(String(data=task_name))
+    driver.until(lambda: ex.success is not None and ex.success['task'] == task_name, 'the task to start')
     ex.requests, ex.infos = 0, []
     episode = ex.info['episode'] if ex.info else 0
-    if method.goals in ('keyframes', 'final'):
-        keyframes, final = demo_goals(demo, encoder)
-        ex.goals, ex.goal_index = (keyframes if method.goals == 'keyframes' else final), 0
+    if goals is not None:
+        ex.goals, ex.goal_index = goals, 0
         ex.show_goal()
     ex.pub_command.publish(String(data=task.instruction))
     if method.goals == 'generated':
@@ -219,17 +257,63 @@ def run_rollout(driver: Driver, ex: Experimenter, method: Method, rollout: Rollo
     end = t0 + steps / CONTROL_RATE
     try:
         driver.until(lambda: ex.now() >= end or ex.reflex is not None
-                     or (ex.success and ex.success['task'] == rollout.task and ex.success['success']),
+                     or (ex.success and ex.success['task'] == task_name and ex.success['success']),
                      'the rollout', timeout=steps / CONTROL_RATE * 20 + 60)
     finally:
         ex.estop(True)
+    success = bool(ex.success and ex.success['task'] == task_name and ex.success['success'])
+    return {'task': task_name, 'success': success, 'steps': round((ex.now() - t0) * CONTROL_RATE),
+            'reflex': None if success else ex.reflex, 'requests': ex.requests,
+            'subgoals': len(ex.infos) if method.goals == 'generated' else ex.goal_index + 1}
+
+
+def run_rollout(driver: Driver, ex: Experimenter, method: Method, rollout: Rollout, demo, encoder,
+                steps: int, record: Path | None = None) -> dict:
+    """A single task from the scene of its demo."""
+    _quiet(driver, ex)
+    if start_scene(driver, rollout.task, rollout.seed) is None:
+        return {'task': rollout.task, 'seed': rollout.seed, 'success': False, 'reason': 'cannot arrange'}
+    _recover(driver, ex)
+    goals = None
+    if method.goals in ('keyframes', 'final'):
+        keyframes, final = demo_goals(demo, encoder)
+        goals = keyframes if method.goals == 'keyframes' else final
+    if record is not None:
+        ex.recorder.start(record)
+    try:
+        result = attempt(driver, ex, method, rollout.task, steps, goals)
+    finally:
         if record is not None:
             ex.recorder.stop()
-    success = bool(ex.success and ex.success['task'] == rollout.task and ex.success['success'])
-    return {'task': rollout.task, 'seed': rollout.seed, 'demo': rollout.demo, 'success': success,
-            'steps': round((ex.now() - t0) * CONTROL_RATE), 'reflex': None if success else ex.reflex,
-            'requests': ex.requests,
-            'subgoals': len(ex.infos) if method.goals == 'generated' else ex.goal_index + 1}
+    return {'seed': rollout.seed, 'demo': rollout.demo, **result}
+
+
+def run_chain(driver: Driver, ex: Experimenter, method: Method, seed: int, length: int, steps: int,
+              record: Path | None = None) -> dict:
+    """An LH-MTLC chain: the random scene of ``seed``, the chain sampled from it (deterministic in
+    the seed), its tasks one after the other without a reset; the first failure ends the chain."""
+    _quiet(driver, ex)
+    scene = driver.reset({'seed': int(seed)})
+    driver.sim_sleep(SETTLE_START)
+    chain = chains.sample_chain(chains.from_scene(scene), seed, length)
+    if chain is None:
+        return {'chain': seed, 'seed': seed, 'tasks': [], 'completed': 0, 'reason': 'no chain from this scene'}
+    _recover(driver, ex)
+    if record is not None:
+        ex.recorder.start(record)
+    subtasks = []
+    try:
+        for name in chain:
+            subtasks.append(attempt(driver, ex, method, name, steps))
+            if not subtasks[-1]['success']:
+                break
+    finally:
+        if record is not None:
+            ex.recorder.stop()
+    completed = sum(r['success'] for r in subtasks)
+    return {'chain': seed, 'seed': seed, 'tasks': chain, 'completed': completed,
+            'success': completed == len(chain), 'subtasks': subtasks,
+            'reflex': next((r['reflex'] for r in subtasks if r.get('reflex')), None)}
 
 
 def read_results(path: Path) -> list[dict]:
@@ -238,15 +322,16 @@ def read_results(path: Path) -> list[dict]:
     return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
 
 
-def evaluate_method(method: Method, rollouts: list[Rollout], demos: dict, encoder, args) -> list[dict]:
+def evaluate_method(method: Method, units: list, demos: dict, encoder, args) -> None:
+    """Runs the rollouts and chains of ``units`` not yet in ``--out/<method>``'s results."""
     out = args.out / method.name
     out.mkdir(parents=True, exist_ok=True)
-    results_path = out / 'results.jsonl'
-    done = {f'{r["task"]}/{r["seed"]}' for r in read_results(results_path)}
-    todo = [r for r in rollouts if r.key not in done]
+    paths = {Rollout: out / 'results.jsonl', Chain: out / 'chains.jsonl'}
+    done = {row_key(r) for path in paths.values() for r in read_results(path)}
+    todo = [u for u in units if u.key not in done]
     if not todo:
-        return read_results(results_path)
-    log = open(out / 'graph.log', 'a')
+        return
+    log = open(out / f'graph{args.shard[0] if args.shard else ""}.log', 'a')
     graph = Graph(method_graph(method, args.camera, args.real_time_factor, args.overrides), domain=args.domain,
                   out=log)
     graph.start()
@@ -263,23 +348,30 @@ def evaluate_method(method: Method, rollouts: list[Rollout], demos: dict, encode
                      and (method.generator is None or ex.count_publishers(c.SUBGOAL_INFO.topic) > 1)
                      and (method.evaluator is None or ex.count_publishers(c.SUBGOAL_REQUEST.topic) > 0),
                      f'the {method.name} nodes to come up', timeout=180.0)
-        for i, rollout in enumerate(todo):
+        for i, unit in enumerate(todo):
             died = graph.exited()
             if died:
-                raise RuntimeError(f'node {died[0]} died (code {died[1]}); see {out / "graph.log"}')
-            record = out / 'rollouts' / f'{rollout.task}_{rollout.seed}' if args.record else None
+                raise RuntimeError(f'node {died[0]} died (code {died[1]}); see {log.name}')
+            chain = isinstance(unit, Chain)
+            name = f'chain_{unit.seed}' if chain else f'{unit.task}_{unit.seed}'
+            record = out / 'rollouts' / name if args.record else None
             started = time.monotonic()
-            result = run_rollout(driver, ex, method, rollout, demos[rollout.demo], encoder, args.steps, record)
+            if chain:
+                result = run_chain(driver, ex, method, unit.seed, unit.length, args.steps, record)
+                title = f'{method.name}: chain {" > ".join(result["tasks"])}, {result["completed"]} done'
+                verdict = f'{result["completed"]}/{len(result["tasks"])} of the chain'
+            else:
+                result = run_rollout(driver, ex, method, unit, demos[unit.demo], encoder, args.steps, record)
+                title = (f'{method.name}: "{tasks.get(unit.task).instruction}" seed {unit.seed}, '
+                         f'{"success" if result["success"] else "failure"}')
+                verdict = f'{"success" if result["success"] else "failure"} in {result.get("steps")} steps'
             result.update(method=method.name, wall_s=round(time.monotonic() - started, 1))
             if record is not None and record.exists():
-                verdict = 'success' if result['success'] else 'failure'
-                result['filmstrip'] = str(filmstrip(record, out / 'filmstrips' / f'{record.name}.png', title=(
-                    f'{method.name}: "{tasks.get(rollout.task).instruction}" seed {rollout.seed}, {verdict} '
-                    f'(top: camera, bottom: subgoal in force)')))
-            with results_path.open('a') as f:
+                result['filmstrip'] = str(filmstrip(record, out / 'filmstrips' / f'{name}.png',
+                                                    title=f'{title} (top: camera, bottom: subgoal in force)'))
+            with paths[type(unit)].open('a') as f:
                 f.write(json.dumps(result) + '\n')
-            print(f'{method.name} {i + 1}/{len(todo)} {rollout.task} seed {rollout.seed}: '
-                  f'{"success" if result["success"] else "failure"} in {result.get("steps")} steps'
+            print(f'{method.name} {i + 1}/{len(todo)} {name}: {verdict}'
                   f'{" (reflex: " + result["reflex"] + ")" if result.get("reflex") else ""} '
                   f'({result["wall_s"]} s)', flush=True)
     finally:
@@ -290,7 +382,6 @@ def evaluate_method(method: Method, rollouts: list[Rollout], demos: dict, encode
         finally:  # rclpy's own SIGINT / SIGTERM handler may have shut the context down first
             graph.stop()
             log.close()
-    return read_results(results_path)
 
 
 def wilson(k: int, n: int) -> tuple[float, float]:
@@ -304,27 +395,106 @@ def wilson(k: int, n: int) -> tuple[float, float]:
     return (max(0.0, centre - half), min(1.0, centre + half))
 
 
-def report(results: dict, args) -> str:
-    lines = [f'Single tasks: {args.steps} steps max, demos from {args.demos}, seed order as listed.', '',
-             '| method | success | 95 % CI | rollouts | ended by a reflex |', '|---|---|---|---|---|']
-    for name, rows in results.items():
-        k, n = sum(r['success'] for r in rows), len(rows)
-        lo, hi = wilson(k, n)
-        reflexes = sum(bool(r.get('reflex')) for r in rows)
-        lines.append(f'| {name} ({METHODS[name].description}) | {100 * k / max(n, 1):.1f} % | '
-                     f'{100 * lo:.1f}-{100 * hi:.1f} % | {n} | {reflexes} |')
-    task_names = sorted({r['task'] for rows in results.values() for r in rows})
-    lines += ['', '| task | ' + ' | '.join(results) + ' |', '|---|' + '---|' * len(results)]
-    for t in task_names:
-        cells = []
-        for rows in results.values():
-            mine = [r for r in rows if r['task'] == t]
-            cells.append(f'{sum(r["success"] for r in mine)}/{len(mine)}')
-        lines.append(f'| {t} | ' + ' | '.join(cells) + ' |')
+def report(results: dict, args, chain_results: dict | None = None) -> str:
+    """The markdown report: single tasks per method and per task, then chains (the paper's layout:
+    success of 1..5 tasks in a row and the average length), each with 95 % Wilson intervals."""
+    lines = []
+    if any(results.values()):
+        lines += [f'Single tasks: {args.steps} steps max, demos from {args.demos}.', '',
+                  '| method | success | 95 % CI | rollouts | ended by a reflex |', '|---|---|---|---|---|']
+        for name, rows in results.items():
+            if not rows:
+                continue
+            k, n = sum(r['success'] for r in rows), len(rows)
+            lo, hi = wilson(k, n)
+            reflexes = sum(bool(r.get('reflex')) for r in rows)
+            lines.append(f'| {name} ({METHODS[name].description}) | {100 * k / max(n, 1):.1f} % | '
+                         f'{100 * lo:.1f}-{100 * hi:.1f} % | {n} | {reflexes} |')
+        shown = {name: rows for name, rows in results.items() if rows}
+        task_names = sorted({r['task'] for rows in shown.values() for r in rows})
+        lines += ['', '| task | ' + ' | '.join(shown) + ' |', '|---|' + '---|' * len(shown)]
+        for t in task_names:
+            cells = []
+            for rows in shown.values():
+                mine = [r for r in rows if r['task'] == t]
+                cells.append(f'{sum(r["success"] for r in mine)}/{len(mine)}')
+            lines.append(f'| {t} | ' + ' | '.join(cells) + ' |')
+    chain_results = {k: v for k, v in (chain_results or {}).items() if v}
+    if chain_results:
+        if lines:
+            lines.append('')
+        lines += [f'Chains of {CHAIN_LENGTH} tasks (LH-MTLC: no reset between tasks, the first failure ends '
+                  f'the chain), {args.steps} steps max per task; % of chains completing 1..{CHAIN_LENGTH} '
+                  'tasks in a row [95 % CI].', '',
+                  '| method | chains | ' + ' | '.join(str(i) for i in range(1, CHAIN_LENGTH + 1))
+                  + ' | avg. len. |', '|---|---|' + '---|' * (CHAIN_LENGTH + 1)]
+        for name, rows in chain_results.items():
+            n = len(rows)
+            cells = []
+            for i in range(1, CHAIN_LENGTH + 1):
+                k = sum(r['completed'] >= i for r in rows)
+                lo, hi = wilson(k, n)
+                cells.append(f'{100 * k / n:.0f} % [{100 * lo:.0f}-{100 * hi:.0f}]')
+            avg = sum(r['completed'] for r in rows) / n
+            lines.append(f'| {name} | {n} | ' + ' | '.join(cells) + f' | {avg:.2f} |')
     return '\n'.join(lines) + '\n'
 
 
+def plot_chains(chain_results: dict, path: Path) -> Path | None:
+    """Success against chain position per method (with 95 % intervals) as a PNG."""
+    chain_results = {k: v for k, v in chain_results.items() if v}
+    if not chain_results:
+        return None
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    xs = np.arange(1, CHAIN_LENGTH + 1)
+    for name, rows in chain_results.items():
+        n = len(rows)
+        ks = [sum(r['completed'] >= i for r in rows) for i in xs]
+        ci = np.array([wilson(k, n) for k in ks]).T * 100
+        ys = np.array(ks) / n * 100
+        ax.errorbar(xs, ys, yerr=[ys - ci[0], ci[1] - ys], marker='o', capsize=3, label=f'{name} (n={n})')
+    ax.set_xlabel('tasks completed in a row')
+    ax.set_ylabel('chains (%)')
+    ax.set_xticks(xs)
+    ax.set_ylim(0, 100)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def parse_shard(text: str) -> tuple[int, int]:
+    try:
+        k, n = (int(v) for v in text.split('/'))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f'--shard {text!r}: expected K/N, e.g. 0/2') from None
+    if not 0 <= k < n:
+        raise argparse.ArgumentTypeError(f'--shard {text!r}: need 0 <= K < N')
+    return k, n
+
+
+def run_workers(argv: list[str], workers: int, domain: int) -> int:
+    """This command again as ``workers`` processes, each a shard of the work on its own domain."""
+    procs = [subprocess.Popen([sys.executable, '-m', 'taksie_bringup.evaluate', *argv, '--workers', '1',
+                               '--shard', f'{k}/{workers}', '--domain', str(domain + k), '--no-report'])
+             for k in range(workers)]
+    try:
+        codes = [proc.wait() for proc in procs]
+    finally:
+        for proc in procs:
+            if proc.poll() is None:
+                proc.terminate()
+                proc.wait()
+    return max(codes)
+
+
 def main(argv=None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
     ap = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     ap.add_argument('--demos', type=Path, default=Path('bags/eval'),
                     help='evaluation demos (not trained on): each gives one rollout its scene and goals')
@@ -332,11 +502,19 @@ def main(argv=None) -> int:
                     help=f'comma-separated, from: {", ".join(METHODS)}')
     ap.add_argument('--tasks', default='', help='comma-separated task names (default: every task in --demos)')
     ap.add_argument('--per-task', type=int, default=0, help='rollouts per task (0: every demo)')
-    ap.add_argument('--steps', type=int, default=360)
+    ap.add_argument('--chains', type=int, default=0,
+                    help=f'chains of {CHAIN_LENGTH} tasks per method (methods with generated or language goals)')
+    ap.add_argument('--chain-seed', type=int, default=0, help='seed of the chains\' scenes and tasks')
+    ap.add_argument('--steps', type=int, default=360, help='control steps per task')
     ap.add_argument('--encoder', type=Path, default=Path('checkpoints/representation'))
     ap.add_argument('--camera', type=int, default=96, help='camera size (px), as the demos')
     ap.add_argument('--real-time-factor', type=float, default=1.0)
     ap.add_argument('--domain', type=int, default=None)
+    ap.add_argument('--workers', type=int, default=1,
+                    help='parallel graphs, each on its own ROS domain (from --domain, default 40)')
+    ap.add_argument('--shard', type=parse_shard, default=None, metavar='K/N',
+                    help='run only every N-th rollout and chain, from the K-th (what --workers uses)')
+    ap.add_argument('--no-report', action='store_true', help=argparse.SUPPRESS)
     ap.add_argument('--record', action='store_true', help='write each rollout as a bag')
     ap.add_argument('--set', action='append', default=[], metavar='NODE.PARAM=VALUE',
                     help='override a node parameter in every method graph, e.g. policy.command_mode=twist')
@@ -350,13 +528,13 @@ def main(argv=None) -> int:
     bad = [m for m in names if m not in METHODS]
     if bad:
         ap.exit(2, f'evaluate: error: unknown methods {bad} (known: {", ".join(METHODS)})\n')
+    if args.workers < 1 or args.chains < 0 or args.per_task < 0:
+        ap.exit(2, 'evaluate: error: --workers must be >= 1, --chains and --per-task >= 0\n')
     try:
         encoder = representation.load_encoder(args.encoder)
         eps = episodes.load_all(args.demos, log=lambda m: print(m, file=sys.stderr))
     except (episodes.EpisodeError, ValueError, OSError) as err:
         ap.exit(1, f'evaluate: error: {err}\n')
-    if not eps:
-        ap.exit(1, f'evaluate: error: no demos under {args.demos}\n')
     wanted = set(args.tasks.split(',')) - {''}
     rollouts, demos, per_task = [], {}, {}
     for ep in sorted(eps, key=lambda e: e.name):
@@ -368,22 +546,41 @@ def main(argv=None) -> int:
         per_task[task] = per_task.get(task, 0) + 1
         rollouts.append(Rollout(task, int(seed), ep.name))
         demos[ep.name] = ep
-    if not rollouts:
-        ap.exit(1, 'evaluate: error: no demo with task and seed metadata matches\n')
-    print(f'evaluate: {len(rollouts)} rollouts over {len(per_task)} tasks, methods {", ".join(names)}', flush=True)
-    signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))  # stop the graph on the way out
-    if args.domain is not None:  # this process joins the graphs' domain
-        os.environ['ROS_DOMAIN_ID'] = str(args.domain)
-    rclpy.init()
-    results = {}
-    try:
-        for name in names:
-            results[name] = evaluate_method(METHODS[name], rollouts, demos, encoder, args)
-    finally:
-        rclpy.try_shutdown()
-    text = report(results, args)
+    chains_todo = [Chain(seed, CHAIN_LENGTH) for seed in chain_seeds(args.chains, args.chain_seed)]
+    if not rollouts and not chains_todo:
+        ap.exit(1, f'evaluate: error: no demo under {args.demos} with task and seed metadata matches, '
+                   'and no --chains\n')
+    print(f'evaluate: {len(rollouts)} rollouts over {len(per_task)} tasks and {len(chains_todo)} chains, '
+          f'methods {", ".join(names)}', flush=True)
+    if args.workers > 1:
+        code = run_workers(argv, args.workers, 40 if args.domain is None else args.domain)
+        if code:
+            return code
+    else:
+        signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))  # stop the graph on the way out
+        if args.domain is not None:  # this process joins the graphs' domain
+            os.environ['ROS_DOMAIN_ID'] = str(args.domain)
+        rclpy.init()
+        try:
+            for name in names:
+                method = METHODS[name]
+                units = rollouts + (chains_todo if method.goals in CHAIN_GOALS else [])
+                if args.shard:
+                    units = units[args.shard[0]::args.shard[1]]
+                evaluate_method(method, units, demos, encoder, args)
+        finally:
+            rclpy.try_shutdown()
+    if args.no_report:
+        return 0
+    results = {n: read_results(args.out / n / 'results.jsonl') for n in names}
+    chain_results = {n: read_results(args.out / n / 'chains.jsonl') for n in names}
+    text = report(results, args, chain_results)
+    figure = plot_chains(chain_results, args.out / 'chains.png')
+    if figure is not None:
+        text += f'\n![success against chain position]({figure.name})\n'
+    text += f'\nMade by: `evaluate {" ".join(argv)}`\n'
     (args.out / 'report.md').write_text(text)
-    (args.out / 'report.json').write_text(json.dumps(results, indent=1) + '\n')
+    (args.out / 'report.json').write_text(json.dumps({'single': results, 'chains': chain_results}, indent=1) + '\n')
     print(text)
     return 0
 

@@ -1,7 +1,10 @@
 """The evaluation's bookkeeping: methods, graphs, intervals, the report."""
+import argparse
+
 import pytest
 
-from taksie_bringup.evaluate import METHODS, method_graph, report, wilson
+from taksie_bringup.evaluate import (METHODS, Chain, chain_seeds, method_graph, parse_shard, plot_chains,
+                                     report, row_key, wilson)
 
 
 def test_every_method_builds_its_graph():
@@ -32,3 +35,32 @@ def test_report_counts_successes_per_method_and_task():
     text = report(rows, Args)
     assert '| taksie (' in text and '66.7 %' in text and '| 3 | 1 |' in text and '| 2 | 0 |' in text
     assert '| open_drawer | 1/2 | 0/1 |' in text and '| turn_on_led | 1/1 | 0/1 |' in text
+
+
+def test_chain_report_counts_tasks_in_a_row_and_average_length(tmp_path):
+    class Args:
+        steps, demos = 360, 'bags/eval'
+    chains = {'taksie': [{'chain': 1, 'completed': 0}, {'chain': 2, 'completed': 2}, {'chain': 3, 'completed': 5},
+                         {'chain': 4, 'completed': 1}],
+              'gt_final': []}
+    text = report({'taksie': [], 'gt_final': []}, Args, chains)
+    assert 'Single tasks' not in text and 'gt_final' not in text
+    # 1 in a row: 3 of 4; 2: 2 of 4; 3..5: 1 of 4; average (0 + 2 + 5 + 1) / 4
+    assert '| taksie | 4 | 75 % [' in text and '| 50 % [' in text and text.count('| 25 % [') == 3
+    assert '| 2.00 |' in text
+    assert plot_chains(chains, tmp_path / 'chains.png').stat().st_size > 1000
+    assert plot_chains({'taksie': []}, tmp_path / 'none.png') is None
+
+
+def test_chain_seeds_are_stable_and_distinct_and_rows_keyed():
+    assert chain_seeds(3, 0) == chain_seeds(3, 0) and chain_seeds(3, 0) != chain_seeds(3, 1)
+    assert len(set(chain_seeds(50, 0))) == 50 and chain_seeds(2, 0) == chain_seeds(5, 0)[:2]
+    assert row_key({'chain': 7, 'tasks': []}) == Chain(7).key
+    assert row_key({'task': 'open_drawer', 'seed': 3}) == 'open_drawer/3'
+
+
+def test_shard_argument():
+    assert parse_shard('1/2') == (1, 2)
+    for bad in ('2/2', 'a/b', '1', '-1/2'):
+        with pytest.raises(argparse.ArgumentTypeError):
+            parse_shard(bad)

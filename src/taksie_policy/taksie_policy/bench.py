@@ -33,6 +33,7 @@ from taksie_common.qos import profile
 from taksie_sim_bridge.graph import start, stop
 
 from .core import PolicyRunner
+from .data import robot_state
 from .model import load_policy
 
 POS, QUAT = np.array([0.45, 0.0, 0.1]), np.array([1.0, 0.0, 0.0, 0.0])
@@ -42,10 +43,11 @@ def step_latency(checkpoint: Path, steps: int, size: int) -> dict:
     runner = PolicyRunner(load_policy(checkpoint))
     rng = np.random.default_rng(0)
     frame, goal = (rng.integers(0, 256, (size, size, 3), dtype=np.uint8) for _ in range(2))
+    state = robot_state(fr3.HOME, 0.08) if runner.model.config.state_dim else None
     times = []
     for _ in range(steps + 5):
         t = time.perf_counter()
-        runner.act(frame, goal)
+        runner.act(frame, goal, state=state)
         times.append(time.perf_counter() - t)
     ms = np.array(times[5:]) * 1e3
     return {'median_ms': float(np.median(ms)), 'p99_ms': float(np.percentile(ms, 99)),
@@ -61,6 +63,7 @@ class Feeder(Node):
         self.cam = self.create_publisher(Image, c.CAMERA_IMAGE.topic,
                                          QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT))
         self.joints = self.create_publisher(JointState, c.JOINT_STATES.topic, profile(c.JOINT_STATES))
+        self.gripper = self.create_publisher(JointState, c.GRIPPER_JOINT_STATES.topic, profile(c.GRIPPER_JOINT_STATES))
         self.pose = self.create_publisher(PoseStamped, c.CURRENT_POSE.topic, profile(c.CURRENT_POSE))
         self.subgoal = self.create_publisher(Image, c.SUBGOAL.topic, profile(c.SUBGOAL))
         self.estop = self.create_publisher(Bool, c.ESTOP.topic, profile(c.ESTOP))
@@ -77,6 +80,7 @@ class Feeder(Node):
         t = time.time()
         self.cam.publish(convert.rgb_to_image(self.frame, t, 'camera'))
         self.joints.publish(convert.joint_state(list(fr3.ARM_JOINTS), fr3.HOME, np.zeros(7), np.zeros(7), t))
+        self.gripper.publish(convert.joint_state(list(fr3.FINGER_JOINTS), [0.04, 0.04], [0.0, 0.0], [0.0, 0.0], t))
         self.pose.publish(convert.pose_stamped(POS, QUAT, t, 'base'))
 
     def _on_info(self, msg):

@@ -122,11 +122,14 @@ class PolicyRunner:
         s = self.model.config.image_size
         return images_to_input(resize_frames(np.asarray(image)[None], s))
 
-    def act(self, frame: np.ndarray, goal: np.ndarray | None = None, text: np.ndarray | None = None) -> np.ndarray:
-        """The action ``(7,)`` for this step; advances the step counter."""
+    def act(self, frame: np.ndarray, goal: np.ndarray | None = None, text: np.ndarray | None = None,
+            state: np.ndarray | None = None) -> np.ndarray:
+        """The action ``(7,)`` for this step; advances the step counter. ``state`` is the robot
+        state (:func:`taksie_policy.data.robot_state`) for models with a state input."""
         with torch.no_grad():
             obs = self.model.encode(self.prepare(frame), None if goal is None else self.prepare(goal),
-                                    None if text is None else torch.as_tensor(text, dtype=torch.float32)[None])
+                                    None if text is None else torch.as_tensor(text, dtype=torch.float32)[None],
+                                    None if state is None else torch.as_tensor(state, dtype=torch.float32)[None])
             chunk = self.model.act(obs, generator=self.generator, scheduler=self.scheduler)[0].numpy()
         self.buffer.add(self.step, chunk)
         action = self.buffer.action(self.step)

@@ -33,6 +33,22 @@ class WindowConfig:
             raise ValueError(f'chunk: must be >= 1, got {self.chunk}')
 
 
+STATE_DIM = 8  # robot state: the 7 arm joint positions (rad) and the gripper width (m)
+
+
+def robot_state(arm_q, width) -> np.ndarray:
+    """The policy's state input ``(..., 8)`` from arm joint positions ``(..., 7)`` (FR3 order)
+    and gripper widths ``(...)``; raises ValueError on wrong shapes or non-finite values."""
+    q = np.asarray(arm_q, np.float32)
+    w = np.asarray(width, np.float32)
+    if q.shape[-1:] != (7,) or w.shape != q.shape[:-1]:
+        raise ValueError(f'robot state needs 7 arm joints and one width, got {q.shape} and {w.shape}')
+    state = np.concatenate([q, w[..., None]], axis=-1)
+    if not np.all(np.isfinite(state)):
+        raise ValueError(f'robot state is not finite: {state}')
+    return state
+
+
 def extend(frames: np.ndarray, actions: np.ndarray, k_delta: int) -> tuple[np.ndarray, np.ndarray]:
     """Frames ``(T, ...)`` and actions ``(T-1, 7)`` -> ``(T + k_delta, ...)`` frames and
     ``(T + k_delta, 7)`` actions: the last frame repeated, and one holding action (zero motion,

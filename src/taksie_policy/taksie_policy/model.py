@@ -8,11 +8,13 @@ Shapes: ``B`` batch, ``S`` image size, ``C = chunk`` actions of ``A = 7`` number
   coordinate channels (as the release) -> a conv encoder (stride-2 conv + GroupNorm + SiLU per
   level) -> flatten -> Linear -> ``embed_dim``. With ``goal='language'`` the encoder sees only the
   frame and the instruction's pooled sentence embedding (``text_dim``) is projected and added.
+  With ``state_dim`` > 0 the robot state (:func:`taksie_policy.data.robot_state`: the 7 arm joint
+  positions and the gripper width), normalised, is projected and added too.
 - Diffusion head: 3 residual MLP blocks of ``hidden`` units over (sinusoidal time embedding,
   observation embedding, noisy normalised action chunk) -> the noise of the chunk (DDPM training,
   DDIM sampling with diffusers' schedulers).
-- Normalisation: motion dimensions by the training set's mean / std, stored as buffers inside the
-  checkpoint; the gripper stays in {-1, +1}.
+- Normalisation: motion dimensions and the robot state by the training set's mean / std, stored
+  as buffers inside the checkpoint; the gripper command stays in {-1, +1}.
 """
 from __future__ import annotations
 
@@ -47,6 +49,7 @@ class PolicyConfig:
     groups: int = 8  # GroupNorm groups
     embed_dim: int = 256
     text_dim: int = 384  # pooled sentence embedding (MiniLM-L6), language goals only
+    state_dim: int = 0  # robot state input: 0 none, 8 = 7 arm joints + gripper width
     chunk: int = 4  # actions predicted per step
     hidden: int = 256
     blocks: int = 3
@@ -62,6 +65,8 @@ class PolicyConfig:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ValueError(f'{name}: must be a positive int, got {value!r}')
+        if isinstance(self.state_dim, bool) or not isinstance(self.state_dim, int) or self.state_dim < 0:
+            raise ValueError(f'state_dim: must be an int >= 0, got {self.state_dim!r}')
         if not self.channels or any(ch < 1 or ch % self.groups for ch in self.channels):
             raise ValueError(f'channels: {self.channels} must be positive multiples of groups {self.groups}')
         if self.image_size % 2 ** len(self.channels):
@@ -109,6 +114,11 @@ class DiffusionPolicy(nn.Module):
         side = c.image_size // 2 ** len(c.channels)
         self.project = nn.Linear(cin * side * side, c.embed_dim)
         self.text = nn.Linear(c.text_dim, c.embed_dim) if c.goal == 'language' else None
+        self.state = None
+        if c.state_dim:
+            self.state = nn.Linear(c.state_dim, c.embed_dim)
+            self.register_buffer('state_mean', torch.zeros(c.state_dim))
+            self.register_buffer('state_std', torch.ones(c.state_dim))
         width = c.chunk * ACTION_DIM
         self.time = nn.Sequential(nn.Linear(c.time_dim, c.hidden), nn.SiLU())
         self.inp = nn.Linear(width + c.embed_dim + c.hidden, c.hidden)
@@ -121,13 +131,21 @@ class DiffusionPolicy(nn.Module):
         self.register_buffer('coords', torch.stack([xs, ys])[None], persistent=False)
 
     # --- normalisation -------------------------------------------------------------------------
-    def set_statistics(self, actions: np.ndarray) -> None:
-        """Mean / std of the motion dimensions of ``actions (N, 7)``; the gripper is left as is."""
+    def set_statistics(self, actions: np.ndarray, states: np.ndarray | None = None) -> None:
+        """Mean / std of the motion dimensions of ``actions (N, 7)`` (the gripper is left as is)
+        and, for a model with a state input, of ``states (N, state_dim)``."""
         a = torch.as_tensor(np.asarray(actions, np.float32))
         mean, std = a.mean(0), a.std(0).clamp_min(1e-6)
         mean[-1], std[-1] = 0.0, 1.0
         self.action_mean.copy_(mean)
         self.action_std.copy_(std)
+        if self.state is not None:
+            if states is None or np.shape(states)[1:] != (self.config.state_dim,):
+                raise ValueError(f'states must be (N, {self.config.state_dim}), '
+                                 f'got {None if states is None else np.shape(states)}')
+            s = torch.as_tensor(np.asarray(states, np.float32))
+            self.state_mean.copy_(s.mean(0))
+            self.state_std.copy_(s.std(0).clamp_min(1e-3))
 
     def normalise(self, actions: torch.Tensor) -> torch.Tensor:
         return (actions - self.action_mean) / self.action_std
@@ -137,9 +155,10 @@ class DiffusionPolicy(nn.Module):
 
     # --- networks -------------------------------------------------------------------------------
     def encode(self, frame: torch.Tensor, goal: torch.Tensor | None = None,
-               text: torch.Tensor | None = None) -> torch.Tensor:
+               text: torch.Tensor | None = None, state: torch.Tensor | None = None) -> torch.Tensor:
         """Images float ``(B, 3, S, S)`` in [0, 1] (goal for image goals, text ``(B, text_dim)``
-        for language goals) -> ``(B, embed_dim)``."""
+        for language goals, state ``(B, state_dim)`` when the model has a state input)
+        -> ``(B, embed_dim)``."""
         c = self.config
         expect = (3, c.image_size, c.image_size)
         if frame.dim() != 4 or tuple(frame.shape[1:]) != expect:
@@ -157,6 +176,11 @@ class DiffusionPolicy(nn.Module):
                 raise ValueError(f'text must be ({frame.shape[0]}, {c.text_dim}), '
                                  f'got {None if text is None else tuple(text.shape)}')
             z = z + self.text(text)
+        if self.state is not None:
+            if state is None or tuple(state.shape) != (frame.shape[0], c.state_dim):
+                raise ValueError(f'state must be ({frame.shape[0]}, {c.state_dim}), '
+                                 f'got {None if state is None else tuple(state.shape)}')
+            z = z + self.state((state - self.state_mean) / self.state_std)
         return z
 
     def forward(self, noisy: torch.Tensor, t: torch.Tensor, obs: torch.Tensor) -> torch.Tensor:

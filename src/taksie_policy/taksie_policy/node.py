@@ -1,6 +1,7 @@
 """`ros2 run taksie_policy node`: the goal-conditioned policy streaming arm commands.
 
-Subscribes the camera (`image_topic`, newest frame), `/joint_states`, the broadcaster's
+Subscribes the camera (`image_topic`, newest frame), `/joint_states` (the arm joints, by name),
+`/franka_gripper/joint_states` (the width, for checkpoints with a state input), the broadcaster's
 `current_pose` (best-effort, as the real broadcaster publishes it), the subgoal in force
 (`/taksie/subgoal`, latched), the command (`/taksie/command`, for language-conditioned
 checkpoints) and the e-stop (`/taksie/estop`, latched Bool). At `control_rate` it predicts an
@@ -31,6 +32,7 @@ from taksie_common.qos import profile
 from taksie_common.ros import float_param, int_param, spin, text_param
 
 from .core import PolicyRunner, SafetyConfig, UnsafeAction, safe_target
+from .data import robot_state
 from .model import load_policy
 
 _SAFE = SafetyConfig()
@@ -73,7 +75,11 @@ class PolicyNode(Node):
         self.mode, self.rate, self.timeout, self.frame_id = (p['command_mode'], p['control_rate'],
                                                              p['input_timeout'], p['frame_id'])
         self.frame = self.goal = self.instruction = self.instruction_embedding = self.pose = None
+        self.arm_q = self.width = None
+        self.uses_state = bool(self.runner.model.config.state_dim)
         self.seen = {'camera': None, 'joint_states': None, 'pose': None}  # receive times (s)
+        if self.uses_state:
+            self.seen['gripper_state'] = None
         self.estop = False
         self.streaming = False
         self.gripper = None  # last gripper command sent (+1 / -1)
@@ -88,6 +94,8 @@ class PolicyNode(Node):
                                  QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT))
         self.create_subscription(JointState, c.JOINT_STATES.topic, self._on_joints, profile(c.JOINT_STATES))
         self.create_subscription(PoseStamped, c.CURRENT_POSE.topic, self._on_pose, profile(c.CURRENT_POSE))
+        self.create_subscription(JointState, c.GRIPPER_JOINT_STATES.topic, self._on_gripper,
+                                 profile(c.GRIPPER_JOINT_STATES))
         self.create_subscription(Image, c.SUBGOAL.topic, self._on_subgoal, profile(c.SUBGOAL))
         self.create_subscription(String, c.COMMAND.topic, self._on_command, profile(c.COMMAND))
         self.create_subscription(Bool, c.ESTOP.topic, self._on_estop, profile(c.ESTOP))
@@ -115,7 +123,25 @@ class PolicyNode(Node):
             self.get_logger().error(f'joint state rejected: positions {list(msg.position)}',
                                     throttle_duration_sec=1.0)
             return
+        if self.uses_state:
+            index = {name: i for i, name in enumerate(msg.name)}
+            missing = [j for j in fr3.ARM_JOINTS if j not in index]
+            if missing or len(msg.name) != q.size:
+                self.get_logger().error(f'joint state rejected: names {list(msg.name)} lack {missing} or do not '
+                                        f'match {q.size} positions', throttle_duration_sec=1.0)
+                return
+            self.arm_q = q[[index[j] for j in fr3.ARM_JOINTS]]
         self.seen['joint_states'] = self.now()
+
+    def _on_gripper(self, msg: JointState) -> None:
+        q = np.asarray(msg.position, np.float64)
+        if not q.size or not np.all(np.isfinite(q)):
+            self.get_logger().error(f'gripper state rejected: positions {list(msg.position)}',
+                                    throttle_duration_sec=1.0)
+            return
+        self.width = float(q.sum())  # the fingers' two positions add up to the width
+        if 'gripper_state' in self.seen:
+            self.seen['gripper_state'] = self.now()
 
     def _on_pose(self, msg: PoseStamped) -> None:
         pos, quat = convert.pose_to_arrays(msg)
@@ -192,7 +218,8 @@ class PolicyNode(Node):
         text = self.instruction_embedding if self.language else None
         pos, quat = self.pose
         try:
-            action = self.runner.act(self.frame, goal, text)
+            state = robot_state(self.arm_q, self.width) if self.uses_state else None
+            action = self.runner.act(self.frame, goal, text, state)
             target, tquat, grip, clamped = safe_target(action, pos, quat, self.safety)
         except UnsafeAction as err:
             self.stats['refused'] += 1

@@ -28,7 +28,7 @@ from taksie_learning import checkpoint, episodes
 from taksie_learning.checkpoint import CheckpointError
 from taksie_learning.images import resize_frames
 
-from .data import WindowConfig, augment, chunks, extend, sample_windows
+from .data import STATE_DIM, WindowConfig, augment, chunks, extend, robot_state, sample_windows
 from .model import (PolicyConfig, build_policy, diffusion_loss, images_to_input, load_policy,
                     save_policy, training_scheduler)
 
@@ -61,6 +61,7 @@ class Demos:
     frames: list  # per episode uint8 (T', S, S, 3), extended
     actions: list  # per episode float32 (T', 7), extended
     text: list  # per episode (text_dim,) pooled instruction embedding, or None
+    states: list  # per episode float32 (T', STATE_DIM) robot state, extended
 
     @property
     def lengths(self) -> list:
@@ -68,14 +69,16 @@ class Demos:
 
 
 def prepare(eps: list, size: int, window: WindowConfig, text=None) -> Demos:
-    frames, actions, texts = [], [], []
+    frames, actions, texts, states = [], [], [], []
     pooled = text.pooled([ep.instruction for ep in eps]).numpy() if text is not None and eps else None
     for i, ep in enumerate(eps):
         f, a = extend(resize_frames(ep.frames, size), ep.actions, window.k_delta)
+        state = robot_state(ep.joints[:, :7], ep.gripper)
         frames.append(f)
         actions.append(a)
+        states.append(np.concatenate([state, np.repeat(state[-1:], window.k_delta, axis=0)]))
         texts.append(pooled[i] if pooled is not None else None)
-    return Demos(frames, actions, texts)
+    return Demos(frames, actions, texts, states)
 
 
 def batch(model, demos: Demos, rows: np.ndarray, window: WindowConfig, gen: torch.Generator | None):
@@ -89,8 +92,11 @@ def batch(model, demos: Demos, rows: np.ndarray, window: WindowConfig, gen: torc
     text = None
     if model.config.goal == 'language':
         text = torch.as_tensor(np.stack([demos.text[e] for e, _, _ in rows]))
+    state = None
+    if model.config.state_dim:
+        state = torch.as_tensor(np.stack([demos.states[e][s] for e, s, _ in rows]))
     acts = torch.as_tensor(np.stack([chunks(demos.actions[e], s, window.chunk) for e, s, _ in rows]))
-    return model.encode(obs, goal, text), acts
+    return model.encode(obs, goal, text, state), acts
 
 
 def validation_loss(model, demos: Demos, window: WindowConfig, cfg: TrainConfig) -> float:
@@ -140,7 +146,7 @@ def train(demos: Demos, held_out: Demos | None, cfg: TrainConfig, pcfg: PolicyCo
             raise CheckpointError(f'{out}: the run was started with windows {state["window"]}')
     else:
         model = build_policy(pcfg)
-        model.set_statistics(np.concatenate(demos.actions))
+        model.set_statistics(np.concatenate(demos.actions), np.concatenate(demos.states))
         ema = copy.deepcopy(model)
     model.train()
     ema.eval()
@@ -194,6 +200,8 @@ def main(argv=None) -> int:
     ap.add_argument('--goal', choices=('image', 'language'), default='image',
                     help='image: goal-conditioned (D-GCBC); language: instruction-conditioned (D-LCBC)')
     ap.add_argument('--size', type=int, default=64, help='image size (px)')
+    ap.add_argument('--no-state', action='store_true',
+                    help='images (and language) only: no joint positions and gripper width input')
     ap.add_argument('--steps', type=int, default=TrainConfig.steps)
     ap.add_argument('--batch', type=int, default=TrainConfig.batch)
     ap.add_argument('--lr', type=float, default=TrainConfig.lr)
@@ -208,7 +216,7 @@ def main(argv=None) -> int:
     try:
         cfg = TrainConfig(steps=args.steps, batch=args.batch, lr=args.lr, seed=args.seed,
                           val_every=args.val_every, checkpoint_every=args.checkpoint_every)
-        pcfg = PolicyConfig(goal=args.goal, image_size=args.size)
+        pcfg = PolicyConfig(goal=args.goal, image_size=args.size, state_dim=0 if args.no_state else STATE_DIM)
         window = WindowConfig(k_min=args.k_min, k_max=args.k_max, k_delta=args.k_delta, chunk=pcfg.chunk)
         train_eps, val_eps = episodes.from_arguments(args, log=lambda m: print(m, file=sys.stderr))
     except (episodes.EpisodeError, ValueError, OSError) as err:

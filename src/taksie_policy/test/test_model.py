@@ -6,6 +6,8 @@ from taksie_policy.core import ChunkBuffer, PolicyRunner
 from taksie_policy.model import (PolicyConfig, build_policy, diffusion_loss, images_to_input, load_policy,
                                  save_policy, training_scheduler)
 
+from taksie_policy.data import STATE_DIM, robot_state
+
 from conftest import TINY
 
 rng = np.random.default_rng(0)
@@ -62,6 +64,30 @@ def test_save_load_is_exact_including_statistics(tiny_config, tmp_path):
     x = images_to_input(FRAMES[:1])
     g1, g2 = torch.Generator().manual_seed(3), torch.Generator().manual_seed(3)
     assert torch.equal(model.eval().act(model.encode(x, x), generator=g1), back.act(back.encode(x, x), generator=g2))
+
+
+def test_robot_state_input_is_normalised_used_and_saved(tmp_path):
+    model = build_policy(PolicyConfig(**TINY, state_dim=STATE_DIM))
+    states = robot_state(rng.normal(0.5, 0.2, (40, 7)), rng.uniform(0, 0.08, 40))
+    assert states.shape == (40, 8)
+    with pytest.raises(ValueError, match='states must be'):
+        model.set_statistics(rng.normal(size=(40, 7)))
+    model.set_statistics(rng.normal(size=(40, 7)), states)
+    assert model.state_mean[0] == pytest.approx(states[:, 0].mean(), abs=1e-6)
+    x = images_to_input(FRAMES[:2])
+    with pytest.raises(ValueError, match='state must be'):
+        model.encode(x, x)
+    s = torch.as_tensor(states[:2])
+    assert not torch.equal(model.encode(x, x, state=s), model.encode(x, x, state=s.flip(0)))
+    save_policy(tmp_path / 'p', model)
+    back = load_policy(tmp_path / 'p')
+    assert back.config.state_dim == STATE_DIM and torch.equal(back.state_std, model.state_std)
+    assert torch.equal(back.encode(x, x, state=s), model.encode(x, x, state=s))
+    for bad in ((np.zeros(6), 0.0), (np.zeros(7), np.zeros(2)), (np.full(7, np.nan), 0.0)):
+        with pytest.raises(ValueError, match='robot state'):
+            robot_state(*bad)
+    with pytest.raises(ValueError, match='state_dim'):
+        PolicyConfig(state_dim=-1)
 
 
 def test_chunk_averaging_means_every_prediction_for_a_step():

@@ -166,3 +166,32 @@ def test_bad_parameters_are_named(checkpoint, tmp_path):
                     *[Parameter(k, value=v) for k, v in params.items()]])
         finally:
             rclpy.shutdown(context=ctx)
+
+
+def test_a_state_checkpoint_needs_the_gripper_state_and_named_arm_joints(tmp_path):
+    model = build_policy(PolicyConfig(**TINY, state_dim=8))
+    with torch.no_grad():
+        model.action_mean.copy_(torch.tensor([0.005, 0, 0, 0, 0, 0, 1.0]))
+        model.action_std.copy_(torch.tensor([1e-7] * 7))
+    save_policy(tmp_path / 'p', model)
+    rig = Rig(tmp_path / 'p', control_rate=15.0, input_timeout=0.3)
+    gripper = rig.probe.create_publisher(JointState, '/franka_gripper/joint_states', 10)
+    try:
+        rig.subgoal.publish(convert.rgb_to_image(FRAME, 0.0, 'cam'))
+        rig.spin(1.0)
+        assert not rig.targets and rig.node.hold_reason == 'no gripper_state yet'
+        fingers = ['fr3_finger_joint1', 'fr3_finger_joint2']
+        rig.probe.create_timer(1 / 30, lambda: gripper.publish(
+            convert.joint_state(fingers, [0.02, 0.02], [0.0, 0.0], [0.0, 0.0], time.time())))
+        rig.spin_until(lambda: len(rig.targets) >= 3)
+        assert rig.node.width == pytest.approx(0.04) and rig.node.arm_q.shape == (7,)
+        # joint states without the arm's names are rejected and go stale: the arm is held
+        rig.feeding = False
+        for _ in range(20):
+            rig.joints.publish(convert.joint_state(['j1'] * 7, np.zeros(7), np.zeros(7), np.zeros(7), 0.0))
+            rig.camera.publish(convert.rgb_to_image(FRAME, 0.0, 'cam'))
+            rig.pose.publish(convert.pose_stamped(POS, QUAT, 0.0, 'base'))
+            rig.spin(0.05)
+        assert rig.node.hold_reason.startswith('joint_states stale')
+    finally:
+        rig.close()

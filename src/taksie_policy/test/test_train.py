@@ -16,11 +16,12 @@ def demos(n, seed):
     frames = [rng.integers(0, 256, (30, 16, 16, 3), dtype=np.uint8) for _ in range(n)]
     actions = [np.concatenate([rng.normal(0, 0.005, (30, 6)), np.ones((30, 1))], 1).astype(np.float32)
                for _ in range(n)]
-    return Demos(frames, actions, [None] * n)
+    states = [rng.normal(0.3, 0.1, (30, 8)).astype(np.float32) for _ in range(n)]
+    return Demos(frames, actions, [None] * n, states)
 
 
 def test_trains_keeps_ema_and_statistics_and_resumes(tmp_path):
-    pcfg, window = PolicyConfig(**TINY), WindowConfig(chunk=4)
+    pcfg, window = PolicyConfig(**TINY, state_dim=8), WindowConfig(chunk=4)
     cfg = TrainConfig(steps=6, batch=8, val_every=3, val_windows=16, checkpoint_every=3)
     first = train(demos(3, 0), demos(1, 1), cfg, pcfg, window, tmp_path, progress=False)
     assert first['step'] == 6 and first['val'] is not None
@@ -29,6 +30,7 @@ def test_trains_keeps_ema_and_statistics_and_resumes(tmp_path):
     assert (tmp_path / 'train' / 'loss.png').stat().st_size > 0
     ema, raw = load_policy(tmp_path), load_policy(tmp_path / 'train')
     assert float(ema.action_std[0]) == pytest.approx(0.005, rel=0.2)
+    assert float(ema.state_mean[0]) == pytest.approx(0.3, abs=0.05)  # the robot state's statistics
     assert any(not torch.equal(a, b) for a, b in zip(ema.parameters(), raw.parameters()))
     more = train(demos(3, 0), demos(1, 1), TrainConfig(**{**cfg.__dict__, 'steps': 9}), pcfg, window,
                  tmp_path, progress=False)
