@@ -70,3 +70,20 @@ def test_policy_trains_on_the_sample_bags_and_resumes(tmp_path):
     assert (tmp_path / 'p' / 'model.safetensors').exists() and (tmp_path / 'p' / 'train' / 'loss.png').exists()
     resumed = ros2run('taksie_policy', 'train', *common, '--steps', '4')
     assert resumed.returncode == 0 and json.loads(resumed.stdout.strip().splitlines()[-1])['step'] == 4
+
+
+def test_the_action_labels_replayed_as_the_policy_executes_them_retrace_the_demos(tmp_path):
+    """The action interface: each sample demo's own labels, sent through the policy's safety filter
+    as pose targets on the previous target (the node's default), bring the TCP back to the demo's
+    final TCP; applied to the measured pose instead, the arm's lag eats part of every step."""
+    def final_distance(*extra):
+        out = tmp_path / ('measured' if extra else 'integrated')
+        run = ros2run('taksie_bringup', 'sim_check', '--demos', SAMPLE, '--goals', 'replay',
+                      '--tasks', 'open_drawer,push_red_block_left,turn_on_led', '--out', out, *extra)
+        assert run.returncode == 0, run.stderr[-2000:]
+        rows = [json.loads(line) for line in (out / 'results.jsonl').read_text().splitlines()]
+        assert len(rows) == 3 and (out / 'summary.md').exists()
+        return max(r['final_m'] for r in rows)
+    integrated = final_distance()
+    assert integrated < 0.005
+    assert final_distance('--measured') > 2 * integrated

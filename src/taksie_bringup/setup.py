@@ -25,6 +25,7 @@ setup(
             'graph = taksie_bringup.runner:main',
             'evaluate = taksie_bringup.evaluate:main',
             'say = taksie_bringup.say:main',
+            'sim_check = taksie_bringup.sim_check:main',
         ],
     },
 )

@@ -499,7 +499,7 @@ def main(argv=None) -> int:
     ap.add_argument('--demos', type=Path, default=Path('bags/eval'),
                     help='evaluation demos (not trained on): each gives one rollout its scene and goals')
     ap.add_argument('--methods', default='taksie,gt_subgoals,gt_final',
-                    help=f'comma-separated, from: {", ".join(METHODS)}')
+                    help=f'comma-separated, from: {", ".join(METHODS)}; or all')
     ap.add_argument('--tasks', default='', help='comma-separated task names (default: every task in --demos)')
     ap.add_argument('--per-task', type=int, default=0, help='rollouts per task (0: every demo)')
     ap.add_argument('--chains', type=int, default=0,
@@ -524,7 +524,7 @@ def main(argv=None) -> int:
         args.overrides = parse_set(args.set)
     except GraphError as err:
         ap.exit(2, f'evaluate: error: {err}\n')
-    names = [m for m in args.methods.split(',') if m]
+    names = list(METHODS) if args.methods == 'all' else [m for m in args.methods.split(',') if m]
     bad = [m for m in names if m not in METHODS]
     if bad:
         ap.exit(2, f'evaluate: error: unknown methods {bad} (known: {", ".join(METHODS)})\n')

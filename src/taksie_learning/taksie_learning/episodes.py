@@ -5,9 +5,15 @@ training rate (15 Hz by default, the paper's: real demos are recorded at 30 Hz a
 - frames at the camera's stamps, every other one for 30 -> 15 Hz (the frames nearest a grid);
 - end-effector pose, gripper width and joint positions sampled at each frame (latest at or
   before it);
-- actions (T-1, 7): the TCP's position change (3, base frame, m) and rotation change (3, rotation
-  vector in the base frame, rad) to the next step, and the gripper command (+1 open, -1 close)
-  in force at the step, from the recorded width commands where the bag has them;
+- actions (T-1, 7): the commanded TCP motion over the step, position (3, base frame, m) and
+  rotation (3, rotation vector in the base frame, rad), and the gripper command (+1 open, -1 close)
+  in force at the step, from the recorded width commands where the bag has them. The motion is
+  what the operator commanded, not where the arm went: the integral of the Servo twists in force
+  (a twist older than 0.1 s halts, as Servo) where the bag has twists, else the change of the pose
+  target in force, else (no commands recorded) the measured pose change. Measured changes are
+  the outcome of the commands: the arm lags them and stops at contacts, so replayed as commands
+  they undershoot and push too little (on the sim demos: 10-15 of 34 tasks replayed, against 32
+  of 34 with the commanded motion; `sim_check --goals replay`);
 - the instruction (from `/instruction`, or the metadata's `instruction`) and the metadata.
 Each bag is decoded once into an .npz cache (no pickles) keyed by its files, the topics and the rate.
 """
@@ -24,7 +30,7 @@ from taksie_common.bags import BagError, open_bag
 
 CACHE = Path.home() / '.cache' / 'taksie' / 'episodes'
 OPEN_WIDTH = 0.04  # m: a width command above this opens the gripper
-CACHE_VERSION = 1
+CACHE_VERSION = 2
 
 
 class EpisodeError(ValueError):
@@ -40,6 +46,8 @@ class EpisodeTopics:
     gripper: str = contract.GRIPPER_JOINT_STATES.topic
     joints: str = contract.JOINT_STATES.topic
     gripper_command: str = contract.GRIPPER_WIDTH.topic  # optional
+    twist_command: str = contract.SERVO_TWIST.topic  # optional: the teleop's Servo twists
+    pose_command: str = contract.TARGET_POSE.topic  # optional: the teleop's pose targets
     instruction: str = contract.INSTRUCTION.topic  # optional when the metadata has one
     metadata: str = contract.EPISODE_METADATA.topic  # optional
 
@@ -89,12 +97,30 @@ class Episode:
                        **{f.name: z[f.name] for f in fields(cls) if f.name in z.files})
 
 
-def actions_from(ee_pose: np.ndarray, gripper_cmd: np.ndarray) -> np.ndarray:
-    """(T-1, 7): pose change to the next step (base frame) and the step's gripper command (T-1,)."""
-    pos, quat = ee_pose[:, :3], ee_pose[:, 3:]
+def pose_changes(poses: np.ndarray) -> np.ndarray:
+    """(T-1, 6): position change and rotation vector (base frame) between consecutive poses (T, 7)."""
+    pos, quat = poses[:, :3], poses[:, 3:]
     drot = np.array([geometry.rotation_between(quat[t], quat[t + 1]) for t in range(len(quat) - 1)])
-    drot = drot.reshape(-1, 3)
-    return np.concatenate([pos[1:] - pos[:-1], drot, gripper_cmd[:, None]], axis=1).astype(np.float32)
+    return np.concatenate([pos[1:] - pos[:-1], drot.reshape(-1, 3)], axis=1)
+
+
+def twist_motion(stamps: np.ndarray, times: np.ndarray, twists: np.ndarray,
+                 timeout: float = contract.TWIST_TIMEOUT, resolution: float = 1e-3) -> np.ndarray:
+    """(T-1, 6): the integral over each step [stamps[t], stamps[t+1]) of the twist in force (the
+    latest at or before, none once it is older than ``timeout``); ``twists`` (N, 6) at sorted ``times``."""
+    out = np.zeros((len(stamps) - 1, 6))
+    for t in range(len(stamps) - 1):
+        ts = np.arange(stamps[t], stamps[t + 1] - 1e-9, resolution)
+        idx = np.searchsorted(times, ts, side='right') - 1
+        live = (idx >= 0) & (ts - times[np.maximum(idx, 0)] <= timeout)
+        dt = np.diff(np.append(ts, stamps[t + 1]))
+        out[t] = (twists[np.maximum(idx, 0)] * (live * dt)[:, None]).sum(0)
+    return out
+
+
+def actions_from(motion: np.ndarray, gripper_cmd: np.ndarray) -> np.ndarray:
+    """(T-1, 7): the step's motion (T-1, 6) and gripper command (T-1,)."""
+    return np.concatenate([motion, gripper_cmd[:, None]], axis=1).astype(np.float32)
 
 
 def downsample_indices(stamps: np.ndarray, rate: float) -> np.ndarray:
@@ -137,7 +163,8 @@ def decode(bag: Path, topics: EpisodeTopics = EpisodeTopics(), *, rate: float = 
         missing = [f'{k} ({t})' for k, t in required.items() if t not in present or not present[t].count]
         if missing:
             raise EpisodeError(f'bag {bag} lacks {", ".join(missing)}; it has {sorted(present)}')
-        streams = {key: ([], []) for key in ('image', 'pose', 'gripper', 'joints', 'gripper_command')}
+        streams = {key: ([], []) for key in ('image', 'pose', 'gripper', 'joints', 'gripper_command',
+                                             'twist_command', 'pose_command')}
         by_topic = {getattr(topics, k): k for k in streams}
         instruction, metadata = None, {}
         wanted = [t for t in list(by_topic) + [topics.instruction, topics.metadata] if t in present]
@@ -155,12 +182,15 @@ def decode(bag: Path, topics: EpisodeTopics = EpisodeTopics(), *, rate: float = 
             if key == 'image':
                 values.append(_image(msg, m.msgtype))
                 times.append(_stamp(msg, m.timestamp_ns))
-            elif key == 'pose':
+            elif key in ('pose', 'pose_command'):
                 pos, quat = convert.pose_to_arrays(msg)
                 values.append(np.concatenate([pos, quat]))
                 times.append(_stamp(msg, m.timestamp_ns))
             elif key == 'gripper':
                 values.append(float(np.sum(msg.position)))
+                times.append(_stamp(msg, m.timestamp_ns))
+            elif key == 'twist_command':
+                values.append(np.concatenate(convert.twist_to_arrays(msg)))
                 times.append(_stamp(msg, m.timestamp_ns))
             elif key == 'joints':
                 values.append(np.asarray(msg.position, dtype=float))
@@ -196,9 +226,25 @@ def decode(bag: Path, topics: EpisodeTopics = EpisodeTopics(), *, rate: float = 
         step = gripper[1:] - gripper[:-1]
         width_cmd = np.where(step > 1e-3, 1.0, np.where(step < -1e-3, 0.0, gripper[:-1]))
     gripper_cmd = np.where(width_cmd > OPEN_WIDTH, 1.0, -1.0)
+    if streams['twist_command'][0]:
+        times, values = streams['twist_command']
+        o = np.argsort(times, kind='stable')
+        motion = twist_motion(stamps, np.asarray(times)[o], np.asarray(values)[o])
+        metadata = dict(metadata, action_source='twist')
+    elif streams['pose_command'][0]:  # the target in force at each frame (the measured pose before the first)
+        times, values = streams['pose_command']
+        o = np.argsort(times, kind='stable')
+        t_cmd = np.asarray(times)[o]
+        targets = sample_at(stamps, t_cmd, np.asarray(values)[o])
+        targets = np.where((stamps < t_cmd[0])[:, None], ee_pose, targets)
+        motion = pose_changes(targets)
+        metadata = dict(metadata, action_source='pose_target')
+    else:
+        motion = pose_changes(ee_pose)
+        metadata = dict(metadata, action_source='measured')
     return Episode(name=bag.name, frames=frames, stamps=stamps, ee_pose=ee_pose.astype(np.float64),
                    gripper=gripper.astype(np.float32), joints=joints.astype(np.float32),
-                   actions=actions_from(ee_pose, gripper_cmd), instruction=instruction,
+                   actions=actions_from(motion, gripper_cmd), instruction=instruction,
                    metadata=metadata)
 
 

@@ -46,10 +46,12 @@ def square_episodes() -> list[np.ndarray]:
 
 
 def write_demo_bag(path, frames: np.ndarray, *, topics=EpisodeTopics(), encoding='rgb8',
-                   instruction='open the drawer', skip=(), storage='sqlite3'):
+                   instruction='open the drawer', skip=(), storage='sqlite3', commands=None):
     """A demonstration bag as the recorder writes it: frames at 30 Hz (stamped from t = 1 s,
     received 2 ms later), poses at 60 Hz moving 0.01 m a frame along x, gripper closing at frame
-    20 (commanded at frame 18), joint states, the instruction."""
+    20 (commanded at frame 18), joint states, the instruction. ``commands='twist'``: the teleop's
+    Servo twists at 30 Hz, 0.45 m/s along x (the arm lags them), none sent for frames 10..19;
+    ``'pose'``: pose targets 2 cm ahead of the arm, from frame 4 on."""
     streams = {'image': 'sensor_msgs/msg/CompressedImage' if encoding == 'png'
                else 'sensor_msgs/msg/Image', 'pose': 'geometry_msgs/msg/PoseStamped',
                'gripper': 'sensor_msgs/msg/JointState', 'joints': 'sensor_msgs/msg/JointState',
@@ -58,6 +60,10 @@ def write_demo_bag(path, frames: np.ndarray, *, topics=EpisodeTopics(), encoding
         for key, msgtype in streams.items():
             if key not in skip and (key != 'instruction' or instruction):
                 bag.add_topic(getattr(topics, key), msgtype)
+        if commands == 'twist':
+            bag.add_topic(topics.twist_command, 'geometry_msgs/msg/TwistStamped')
+        elif commands == 'pose':
+            bag.add_topic(topics.pose_command, 'geometry_msgs/msg/PoseStamped')
         if instruction:
             bag.write(topics.instruction, 0, serialize_message(String(data=instruction)))
         for i, f in enumerate(frames):
@@ -83,6 +89,12 @@ def write_demo_bag(path, frames: np.ndarray, *, topics=EpisodeTopics(), encoding
             if 'joints' not in skip:
                 bag.write(topics.joints, ns, serialize_message(convert.joint_state(
                     [f'fr3_joint{j}' for j in range(1, 8)], [0.1 * i] * 7, [0] * 7, [0] * 7, t)))
+            if commands == 'twist' and not 10 <= i < 20:
+                bag.write(topics.twist_command, ns, serialize_message(
+                    convert.twist_stamped([0.45, 0, 0], [0, 0, 0], t, 'base')))
+            if commands == 'pose' and i >= 4:
+                bag.write(topics.pose_command, ns, serialize_message(
+                    convert.pose_stamped([0.32 + 0.3 * (t - 1.0), 0, 0.4], [1, 0, 0, 0], t, 'base')))
             if i in (0, 18):
                 bag.write(topics.gripper_command, ns,
                           serialize_message(Float64(data=0.08 if i == 0 else 0.0)))

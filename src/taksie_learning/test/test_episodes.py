@@ -36,6 +36,25 @@ def test_bag_becomes_a_15_hz_episode_aligned_to_the_camera(tmp_path, storage):
     assert ep.gripper[0] == pytest.approx(0.08) and ep.gripper[-1] == pytest.approx(0.02)
 
 
+def test_actions_are_the_commanded_motion_where_the_bag_has_commands(tmp_path):
+    measured = episodes.decode(write_bag(tmp_path / 'none'))
+    assert measured.metadata['action_source'] == 'measured'
+    twist = episodes.decode(write_bag(tmp_path / 'twist', commands='twist'))
+    assert twist.metadata['action_source'] == 'twist'
+    dx = twist.actions[:, 0]
+    # 0.45 m/s over each 15 Hz step while twists come; the last before the gap (frame 9, t = 1.3 s)
+    # is in force for Servo's 0.1 s, then nothing is commanded until frame 20 (step 10), though
+    # the arm still moves 0.3 m/s
+    assert np.allclose(dx[:6], 0.45 / 15, atol=1e-4) and np.allclose(dx[7:10], 0.0, atol=1e-9)
+    assert np.allclose(dx[10:], 0.45 / 15, atol=1e-4) and np.allclose(twist.actions[:, 1:6], 0, atol=1e-9)
+    assert np.array_equal(twist.actions[:, 6], measured.actions[:, 6])  # the gripper as before
+    pose = episodes.decode(write_bag(tmp_path / 'pose', commands='pose'))
+    assert pose.metadata['action_source'] == 'pose_target'
+    # before the first target the measured pose stands in: the first target jumps 2 cm ahead
+    assert np.allclose(pose.actions[1, 0], 0.02 + 0.3 / 15, atol=1e-4)
+    assert np.allclose(pose.actions[3:, 0], 0.3 / 15, atol=1e-4)
+
+
 def test_foreign_topic_names_and_bgr8_read_after_remapping(tmp_path):
     topics = EpisodeTopics.parse(['image=/rs/color/image_raw', 'pose=/ee', 'gripper=/hand/js',
                                   'joints=/arm/js', 'instruction=/lang'])

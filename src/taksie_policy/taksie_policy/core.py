@@ -64,6 +64,10 @@ class SafetyConfig:
     # The desk's reach in the base frame: demos span x 0.20..0.72, y -0.47..0.52, z -0.13..0.21 m.
     workspace_min: tuple[float, float, float] = (0.15, -0.6, -0.16)
     workspace_max: tuple[float, float, float] = (0.8, 0.6, 0.35)
+    # Applied to the previous target (not the measured pose), a target may lead the measured pose
+    # by at most this much: against an obstacle it stops, and the contact force with it.
+    max_lead: float = 0.03  # m
+    max_lead_rotation: float = 0.15  # rad
 
     def __post_init__(self) -> None:
         if not 0 < self.max_step < self.absurd_step:
@@ -80,9 +84,12 @@ class UnsafeAction(ValueError):
     """The model produced an action the arm must not get (non-finite or absurd)."""
 
 
-def safe_target(action: np.ndarray, pos: np.ndarray, quat: np.ndarray, cfg: SafetyConfig) -> tuple:
+def safe_target(action: np.ndarray, pos: np.ndarray, quat: np.ndarray, cfg: SafetyConfig,
+                reference: tuple | None = None) -> tuple:
     """(target position, target quaternion, gripper +-1, clamped?) from a pose-change action
-    applied to the measured pose; raises :class:`UnsafeAction`."""
+    applied to the measured pose (``pos``, ``quat``), or to ``reference`` (the previous target,
+    position and quaternion) with the lead over the measured pose capped; raises
+    :class:`UnsafeAction`."""
     action = np.asarray(action, np.float64)
     if action.shape != (7,) or not np.all(np.isfinite(action)):
         raise UnsafeAction(f'action is not 7 finite numbers: {action}')
@@ -97,10 +104,19 @@ def safe_target(action: np.ndarray, pos: np.ndarray, quat: np.ndarray, cfg: Safe
     angle = np.linalg.norm(drot)
     if angle > cfg.max_rotation:
         drot, clamped = drot * (cfg.max_rotation / angle), True
-    target = pos + dpos
+    base_pos, base_quat = (pos, quat) if reference is None else reference
+    target = base_pos + dpos
+    q = geometry.normalize(geometry.mul(geometry.from_rotvec(drot), base_quat))
+    if reference is not None:
+        lead = target - pos
+        if np.linalg.norm(lead) > cfg.max_lead:
+            target, clamped = pos + lead * (cfg.max_lead / np.linalg.norm(lead)), True
+        turn = geometry.rotation_between(quat, q)
+        if np.linalg.norm(turn) > cfg.max_lead_rotation:
+            q = geometry.normalize(geometry.mul(geometry.from_rotvec(turn * (cfg.max_lead_rotation / np.linalg.norm(turn))), quat))
+            clamped = True
     boxed = np.clip(target, cfg.workspace_min, cfg.workspace_max)
     clamped |= bool(np.any(boxed != target))
-    q = geometry.normalize(geometry.mul(geometry.from_rotvec(drot), quat))
     return boxed, q, (1.0 if action[6] >= 0 else -1.0), clamped
 
 

@@ -9,7 +9,9 @@ action chunk, averages the buffered chunks for this step, passes the result thro
 filter (per-step caps, workspace box, non-finite or absurd actions refused) and publishes a pose
 target on `/target_pose` (`command_mode` pose, CRISP) or a twist on
 `/servo_node/delta_twist_cmds` (twist, MoveIt Servo), and a width on
-`/franka_gripper/width_command` when the gripper command changes.
+`/franka_gripper/width_command` when the gripper command changes. Actions are commanded motion
+(`taksie_learning.episodes`), so a pose target is the previous target moved by the action, its
+lead over the measured pose capped (`SafetyConfig.max_lead`): as Servo integrates twists.
 
 It holds the arm at rest, sending one hold command (the measured pose as target, or a zero twist)
 and then nothing, whenever: there is no subgoal yet; the camera, joint states or pose are older
@@ -83,6 +85,7 @@ class PolicyNode(Node):
         self.estop = False
         self.streaming = False
         self.gripper = None  # last gripper command sent (+1 / -1)
+        self.reference = None  # the last pose target while streaming: the next action moves it
         self.hold_reason = 'starting'
         self.stats = {'commands': 0, 'holds': 0, 'clamped': 0, 'refused': 0}
         if self.mode == 'pose':
@@ -199,6 +202,7 @@ class PolicyNode(Node):
             self.get_logger().info(f'holding: {reason}')
             self.hold_reason = reason
         self.runner.reset()
+        self.reference = None
         if not self.streaming:
             return
         self.streaming = False
@@ -220,7 +224,7 @@ class PolicyNode(Node):
         try:
             state = robot_state(self.arm_q, self.width) if self.uses_state else None
             action = self.runner.act(self.frame, goal, text, state)
-            target, tquat, grip, clamped = safe_target(action, pos, quat, self.safety)
+            target, tquat, grip, clamped = safe_target(action, pos, quat, self.safety, self.reference)
         except UnsafeAction as err:
             self.stats['refused'] += 1
             self.get_logger().error(f'unsafe model output refused: {err}', throttle_duration_sec=1.0)
@@ -232,6 +236,7 @@ class PolicyNode(Node):
         self.stats['clamped'] += clamped
         stamp = self.now()
         if self.mode == 'pose':
+            self.reference = (target, tquat)
             self.pub_cmd.publish(convert.pose_stamped(target, tquat, stamp, self.frame_id))
         else:
             drot = geometry.rotation_between(quat, tquat)

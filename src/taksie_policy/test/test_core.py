@@ -1,6 +1,7 @@
 import numpy as np
 import pytest
 
+from taksie_common import geometry
 from taksie_policy.core import SafetyConfig, UnsafeAction, safe_target
 from taksie_policy.data import WindowConfig, augment, chunks, extend, sample_windows
 
@@ -25,6 +26,18 @@ def test_oversized_steps_are_capped_in_translation_and_rotation():
     assert clamped and np.linalg.norm(target - POS) == pytest.approx(CFG.max_step)
     angle = 2 * np.arccos(min(1.0, abs(np.dot(quat, QUAT))))
     assert angle == pytest.approx(CFG.max_rotation, abs=1e-6)
+
+
+def test_actions_applied_to_the_previous_target_keep_a_bounded_lead():
+    ref = (POS + [0.01, 0, 0], QUAT)  # the arm lags 1 cm behind the last target
+    target, _, _, clamped = safe_target(act((0.01, 0, 0)), POS, QUAT, CFG, ref)
+    assert np.allclose(target, POS + [0.02, 0, 0]) and not clamped  # the lag does not eat the step
+    blocked = (POS + [0.025, 0, 0], QUAT)  # the arm stopped against an obstacle
+    target, _, _, clamped = safe_target(act((0.01, 0, 0)), POS, QUAT, CFG, blocked)
+    assert np.allclose(target, POS + [CFG.max_lead, 0, 0]) and clamped
+    twisted = (POS, np.array([0.0, 0.0, np.sin(0.1), np.cos(0.1)]))  # 0.2 rad about z ahead
+    _, quat, _, clamped = safe_target(act(drot=(0, 0, 0.05)), POS, QUAT, CFG, twisted)
+    assert np.linalg.norm(geometry.rotation_between(QUAT, quat)) == pytest.approx(CFG.max_lead_rotation) and clamped
 
 
 def test_the_workspace_box_holds():

@@ -99,7 +99,11 @@ def test_streams_clamped_targets_at_the_rate_and_halts_on_estop_and_stale_input(
         rate = (len(rig.targets) - n0) / (time.monotonic() - t0)
         assert 12.0 < rate < 18.0, rate
         steps = [convert.pose_to_arrays(m)[0] - POS for _, m in rig.targets]
-        assert all(np.linalg.norm(s) == pytest.approx(0.015, abs=1e-6) for s in steps)  # 5 cm clamped
+        # each 5 cm action is capped to 1.5 cm and moves the previous target; the arm (a fake that
+        # never moves) lets the target lead it by at most max_lead, 3 cm
+        assert np.linalg.norm(steps[0]) == pytest.approx(0.015, abs=1e-6)
+        assert np.linalg.norm(steps[1]) == pytest.approx(0.03, abs=1e-6)
+        assert all(np.linalg.norm(s) == pytest.approx(0.03, abs=1e-6) for s in steps[2:])
         assert rig.widths == [0.08]  # open, once
         assert rig.node.stats['clamped'] >= len(steps)
 
