@@ -30,3 +30,24 @@ def test_a_rollout_over_the_graph_is_recorded_counted_and_not_rerun(tmp_path):
     again = run(tmp_path)
     assert again.returncode == 0 and 'gt_final 1/' not in again.stdout  # nothing left to run
     assert len((tmp_path / 'gt_final' / 'results.jsonl').read_text().splitlines()) == 1
+
+
+def test_chains_run_on_two_workers_without_a_reset_and_are_reported(tmp_path):
+    """Two graphs on their own domains share the chains; each chain is 5 tasks whose first failure
+    ends it; the parent writes the chain table and plot."""
+    done = subprocess.run([str(ROOT / 'tools' / 'ros2run'), 'taksie_bringup', 'evaluate', '--methods', 'lcbc',
+                           '--no-single', '--chains', '2', '--workers', '2', '--steps', '15', '--domain', '58',
+                           '--out', str(tmp_path)], capture_output=True, text=True, timeout=420, cwd=ROOT)
+    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
+    rows = [json.loads(line) for line in (tmp_path / 'lcbc' / 'chains.jsonl').read_text().splitlines()]
+    assert len(rows) == 2 and {r['seed'] for r in rows} == {r['chain'] for r in rows}
+    for r in rows:
+        assert len(r['tasks']) == 5 and len({t for t in r['tasks']}) == 5
+        tried = r['subtasks']
+        assert r['completed'] == sum(t['success'] for t in tried)
+        assert all(t['success'] for t in tried[:-1]) and tried[-1]['success'] == (len(tried) == 5)
+        assert [t['task'] for t in tried] == r['tasks'][:len(tried)]
+    assert (tmp_path / 'lcbc' / 'graph0.log').exists() and (tmp_path / 'lcbc' / 'graph1.log').exists()
+    report = (tmp_path / 'report.md').read_text()
+    assert '| lcbc | 2 |' in report and 'Single tasks' not in report
+    assert (tmp_path / 'chains.png').stat().st_size > 1000

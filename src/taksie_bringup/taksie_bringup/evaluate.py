@@ -502,6 +502,7 @@ def main(argv=None) -> int:
                     help=f'comma-separated, from: {", ".join(METHODS)}; or all')
     ap.add_argument('--tasks', default='', help='comma-separated task names (default: every task in --demos)')
     ap.add_argument('--per-task', type=int, default=0, help='rollouts per task (0: every demo)')
+    ap.add_argument('--no-single', action='store_true', help='chains only: no single-task rollouts')
     ap.add_argument('--chains', type=int, default=0,
                     help=f'chains of {CHAIN_LENGTH} tasks per method (methods with generated or language goals)')
     ap.add_argument('--chain-seed', type=int, default=0, help='seed of the chains\' scenes and tasks')
@@ -532,12 +533,15 @@ def main(argv=None) -> int:
         ap.exit(2, 'evaluate: error: --workers must be >= 1, --chains and --per-task >= 0\n')
     try:
         encoder = representation.load_encoder(args.encoder)
-        eps = episodes.load_all(args.demos, log=lambda m: print(m, file=sys.stderr))
+        eps = [] if args.no_single else episodes.load_all(args.demos, log=lambda m: print(m, file=sys.stderr))
     except (episodes.EpisodeError, ValueError, OSError) as err:
         ap.exit(1, f'evaluate: error: {err}\n')
     wanted = set(args.tasks.split(',')) - {''}
+    unknown = sorted(wanted - set(tasks.TASKS))
+    if unknown:
+        ap.exit(2, f'evaluate: error: unknown tasks {unknown}\n')
     rollouts, demos, per_task = [], {}, {}
-    for ep in sorted(eps, key=lambda e: e.name):
+    for ep in [] if args.no_single else sorted(eps, key=lambda e: e.name):
         task, seed = ep.metadata.get('task'), ep.metadata.get('seed')
         if task is None or seed is None or (wanted and task not in wanted):
             continue
