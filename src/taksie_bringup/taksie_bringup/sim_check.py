@@ -14,7 +14,7 @@ labels, executed the way the policy's actions are, reproduce the demonstration?)
 label, and success means the detector fired on the way.
 
 Writes --out/results.jsonl (one line per rollout: success, steps, reflex, closest and final
-distance of the TCP to the demo's final TCP) and --out/summary.md.
+distance of the TCP to the demo's final TCP, the largest contact force) and --out/summary.md.
 """
 from __future__ import annotations
 
@@ -61,7 +61,7 @@ def rollout(bridge: Bridge, demo: episodes.Episode, goals: str, runner: PolicyRu
         runner.reset()
     world, final_tcp = bridge.world, demo.ee_pose[-1, :3]
     reference = bridge.tcp_pose() if integrate else None
-    success, closest, refused = False, np.inf, 0
+    success, closest, refused, force = False, np.inf, 0, 0.0
     n = len(demo.actions) if goals == 'replay' else steps
     for t in range(n):
         frame = world.render()
@@ -82,6 +82,7 @@ def rollout(bridge: Bridge, demo: episodes.Episode, goals: str, runner: PolicyRu
         bridge.command_gripper(0.08 if grip > 0 else 0.0)
         for _ in range(ticks):
             bridge.step()
+            force = max(force, world.external_force())
             if bridge.mode is Mode.REFLEX:
                 break
         closest = min(closest, float(np.linalg.norm(bridge.tcp_pose()[0] - final_tcp)))
@@ -102,7 +103,7 @@ def rollout(bridge: Bridge, demo: episodes.Episode, goals: str, runner: PolicyRu
             'reflex_detail': getattr(bridge, 'reflex_detail', None) if bridge.errors else None,
             'closest_m': round(closest, 4),
             'final_m': round(float(np.linalg.norm(bridge.tcp_pose()[0] - final_tcp)), 4),
-            'subgoals': goal_index + 1, 'refused': refused}
+            'max_force_n': round(force, 1), 'subgoals': goal_index + 1, 'refused': refused}
 
 
 def summary(rows: list[dict], args) -> str:
@@ -131,6 +132,8 @@ def main(argv=None) -> int:
     ap.add_argument('--per-task', type=int, default=1, help='demos per task (0: all)')
     ap.add_argument('--steps', type=int, default=360)
     ap.add_argument('--camera', type=int, default=96)
+    ap.add_argument('--max-step', type=float, default=SafetyConfig.max_step,
+                    help='translation cap per control step (m), as the policy node\'s max_step')
     ap.add_argument('--measured', dest='integrate', action='store_false',
                     help='apply each action to the measured pose, not to the previous target')
     ap.add_argument('--out', type=Path, default=Path('out/sim_check'))
@@ -164,8 +167,8 @@ def main(argv=None) -> int:
         for i, demo in enumerate(demos):
             started = time.monotonic()
             keyframes = demo.frames[subgoals.select_released(encoder.embed(demo.frames))] if encoder else None
-            row = rollout(bridge, demo, args.goals, runner, evaluator, keyframes, args.steps, SafetyConfig(),
-                          args.integrate)
+            row = rollout(bridge, demo, args.goals, runner, evaluator, keyframes, args.steps,
+                          SafetyConfig(max_step=args.max_step), args.integrate)
             row['wall_s'] = round(time.monotonic() - started, 1)
             rows.append(row)
             f.write(json.dumps(row) + '\n')
