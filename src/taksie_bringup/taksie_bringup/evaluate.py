@@ -556,12 +556,12 @@ def main(argv=None) -> int:
                    'and no --chains\n')
     print(f'evaluate: {len(rollouts)} rollouts over {len(per_task)} tasks and {len(chains_todo)} chains, '
           f'methods {", ".join(names)}', flush=True)
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))  # stop the graphs (or workers) on the way out
     if args.workers > 1:
         code = run_workers(argv, args.workers, 40 if args.domain is None else args.domain)
         if code:
             return code
     else:
-        signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))  # stop the graph on the way out
         if args.domain is not None:  # this process joins the graphs' domain
             os.environ['ROS_DOMAIN_ID'] = str(args.domain)
         rclpy.init()
