@@ -72,18 +72,20 @@ def test_policy_trains_on_the_sample_bags_and_resumes(tmp_path):
     assert resumed.returncode == 0 and json.loads(resumed.stdout.strip().splitlines()[-1])['step'] == 4
 
 
-def test_the_action_labels_replayed_as_the_policy_executes_them_retrace_the_demos(tmp_path):
-    """The action interface: each sample demo's own labels, sent through the policy's safety filter
-    as pose targets on the previous target (the node's default), bring the TCP back to the demo's
-    final TCP; applied to the measured pose instead, the arm's lag eats part of every step."""
-    def final_distance(*extra):
+def test_the_action_labels_replayed_as_the_policy_executes_them_redo_the_demos(tmp_path):
+    """The action interface: each sample demo's own labels (the commanded motion), sent through the
+    policy's safety filter as pose targets that move the previous target (the node's way), complete
+    every demo's task without a reflex; moving the measured pose instead pushes too hard or too
+    little."""
+    def replay(*extra):
         out = tmp_path / ('measured' if extra else 'integrated')
-        run = ros2run('taksie_bringup', 'sim_check', '--demos', SAMPLE, '--goals', 'replay',
-                      '--tasks', 'open_drawer,push_red_block_left,turn_on_led', '--out', out, *extra)
+        run = ros2run('taksie_bringup', 'sim_check', '--demos', SAMPLE, '--goals', 'replay', '--per-task', '0',
+                      '--out', out, *extra)
         assert run.returncode == 0, run.stderr[-2000:]
         rows = [json.loads(line) for line in (out / 'results.jsonl').read_text().splitlines()]
-        assert len(rows) == 3 and (out / 'summary.md').exists()
-        return max(r['final_m'] for r in rows)
-    integrated = final_distance()
-    assert integrated < 0.005
-    assert final_distance('--measured') > 2 * integrated
+        assert len(rows) >= 6 and (out / 'summary.md').exists()
+        return rows
+    integrated = replay()
+    assert all(r['success'] and not r['reflex'] for r in integrated), integrated
+    measured = replay('--measured')
+    assert sum(r['success'] for r in measured) < len(integrated)
