@@ -31,7 +31,6 @@ import signal
 import subprocess
 import sys
 import time
-import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -49,7 +48,7 @@ from taksie_common import bags, chains, tasks
 from taksie_common import contract as c
 from taksie_common import convert
 from taksie_common.qos import profile
-from taksie_demos.operator_node import SETTLE_START, DemoClient, Driver, start_scene
+from taksie_demos.operator_node import SETTLE_START, DemoClient, Driver, episode_seed, start_scene
 from taksie_learning import episodes, representation, subgoals
 
 from .filmstrip import filmstrip
@@ -116,7 +115,7 @@ class Chain:
 
 def chain_seeds(n: int, seed: int) -> list[int]:
     """``n`` scene seeds for chains, stable per (seed, index) and apart from the demos' seeds."""
-    return [zlib.crc32(f'{seed}/chain/{i}'.encode()) & 0x7FFFFFFF for i in range(n)]
+    return [episode_seed(seed, 'chain', i) for i in range(n)]
 
 
 def row_key(row: dict) -> str:

@@ -65,6 +65,12 @@ def rollout(bridge: Bridge, demo: episodes.Episode, goals: str, runner: PolicyRu
     n = len(demo.actions) if goals == 'replay' else steps
     for t in range(n):
         frame = world.render()
+        if evaluator is not None and t:  # the evaluator judges the frame the policy is about to see
+            verdict = evaluator.observe(frame, t / CONTROL_RATE)
+            if verdict and verdict.request and goal_index < len(keyframes) - 1:
+                goal_index += 1
+                goal = keyframes[goal_index]
+                evaluator.set_subgoal(goal)
         pos, quat = bridge.tcp_pose()
         if goals == 'replay':
             action = demo.actions[t]
@@ -92,12 +98,6 @@ def rollout(bridge: Bridge, demo: episodes.Episode, goals: str, runner: PolicyRu
             success = True
             if goals != 'replay':  # a replay runs to its end: its final TCP is the check
                 break
-        if evaluator is not None:
-            verdict = evaluator.observe(world.render(), (t + 1) / CONTROL_RATE)
-            if verdict and verdict.request and goal_index < len(keyframes) - 1:
-                goal_index += 1
-                goal = keyframes[goal_index]
-                evaluator.set_subgoal(goal)
     return {'task': task, 'seed': seed, 'demo': demo.name, 'success': success, 'steps': t + 1,
             'reflex': bridge.errors[0] if bridge.errors else None,
             'reflex_detail': getattr(bridge, 'reflex_detail', None) if bridge.errors else None,

@@ -120,11 +120,17 @@ class PolicyNode(Node):
             return
         self.seen['camera'] = self.now()
 
-    def _on_joints(self, msg: JointState) -> None:
+    def _positions(self, msg: JointState, what: str) -> np.ndarray | None:
+        """The message's positions, or None (logged) when empty or not finite."""
         q = np.asarray(msg.position, np.float64)
         if not q.size or not np.all(np.isfinite(q)):
-            self.get_logger().error(f'joint state rejected: positions {list(msg.position)}',
-                                    throttle_duration_sec=1.0)
+            self.get_logger().error(f'{what} rejected: positions {list(msg.position)}', throttle_duration_sec=1.0)
+            return None
+        return q
+
+    def _on_joints(self, msg: JointState) -> None:
+        q = self._positions(msg, 'joint state')
+        if q is None:
             return
         if self.uses_state:
             index = {name: i for i, name in enumerate(msg.name)}
@@ -137,10 +143,8 @@ class PolicyNode(Node):
         self.seen['joint_states'] = self.now()
 
     def _on_gripper(self, msg: JointState) -> None:
-        q = np.asarray(msg.position, np.float64)
-        if not q.size or not np.all(np.isfinite(q)):
-            self.get_logger().error(f'gripper state rejected: positions {list(msg.position)}',
-                                    throttle_duration_sec=1.0)
+        q = self._positions(msg, 'gripper state')
+        if q is None:
             return
         self.width = float(q.sum())  # the fingers' two positions add up to the width
         if 'gripper_state' in self.seen:
