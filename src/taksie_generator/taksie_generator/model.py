@@ -37,7 +37,8 @@ class GeneratorConfig:
     """Everything :class:`SubgoalGenerator` is built from (saved as the checkpoint's config.json).
 
     Defaults are MEASURED.md's CPU configuration (16 x 16 folded grid, attention at the lowest
-    level) with level 0 widened to 64 channels and image (x0) prediction: 6 M parameters.
+    level) with level 0 widened to 48 channels (the 48 folded image channels), 64 below, and image
+    (x0) prediction: 2.0 M parameters, a 3.9 MiB float16 checkpoint.
     """
 
     KIND: ClassVar[str] = 'taksie_generator.subgoal_generator'
@@ -45,11 +46,11 @@ class GeneratorConfig:
 
     image_size: int = 64  # H = W of input and output images
     fold: int = 4  # pixel_unshuffle factor: the UNet runs at image_size / fold
-    block_out_channels: tuple[int, ...] = (64, 128, 128)  # level 0 at least 3 fold^2 (see README)
+    block_out_channels: tuple[int, ...] = (48, 64, 64)  # level 0 at least 3 fold^2 (see README)
     layers_per_block: int = 1
     attention_levels: tuple[bool, ...] = (False, False, True)  # cross-attention per level (mid block always)
     heads: int = 4  # attention heads in every cross-attention block
-    norm_num_groups: int = 32  # GroupNorm groups; must divide every block's channels
+    norm_num_groups: int = 16  # GroupNorm groups; must divide every block's channels
     text_dim: int = 384  # D of the text encoder's tokens (MiniLM-L6: 384)
     cross_attention_dim: int = 128  # text tokens are projected to this width
     feature_dim: int = 128  # F: embedding size of the progress representation M
@@ -284,9 +285,10 @@ def build_generator(config: GeneratorConfig) -> SubgoalGenerator:
     return SubgoalGenerator(config)
 
 
-def save_generator(directory: str | os.PathLike[str], model: SubgoalGenerator) -> Path:
-    """Write ``model`` as a checkpoint directory (config.json + model.safetensors)."""
-    return checkpoint.save(directory, model.config, model)
+def save_generator(directory: str | os.PathLike[str], model: SubgoalGenerator, *, half: bool = False) -> Path:
+    """Write ``model`` as a checkpoint directory (config.json + model.safetensors); ``half``
+    stores the parameters as float16 (the published checkpoint; resumable runs keep float32)."""
+    return checkpoint.save(directory, model.config, model, half=half)
 
 
 def load_generator(directory: str | os.PathLike[str]) -> SubgoalGenerator:

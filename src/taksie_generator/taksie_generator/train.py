@@ -8,8 +8,10 @@ Stage 1 fine-tunes the unconditional model on every demo frame (text, image and 
 dropped), which the paper calls key to realism. Stage 2 trains on (current keyframe -> next
 keyframe) pairs with their run-time progress history, co-training the GRU, with InstructPix2Pix
 conditioning dropout. Ground-truth subgoals are the released rule's on M (as `select_subgoals`).
-Resumes when --out holds a run; a sample grid (current | generated | ground truth) is written to
---out/samples every --sample-every steps.
+--out gets the published checkpoint (config.json + model.safetensors, parameters in float16);
+the float32 weights, optimizer and run state live in --out/train, and rerunning resumes from them.
+A sample grid (current | generated | ground truth) is written to --out/samples every
+--sample-every steps.
 """
 
 import argparse
@@ -26,6 +28,7 @@ from tqdm import tqdm
 
 from taksie_learning import checkpoint, episodes, representation, subgoals
 from taksie_learning.checkpoint import CheckpointError
+from taksie_learning.cli import int_tuple
 from taksie_learning.images import resize_frames
 from taksie_learning.text import CLIPText, MiniLMText
 
@@ -126,12 +129,13 @@ def train(data: Data, cfg: TrainConfig, gcfg: GeneratorConfig, out: Path, *, nul
           init: Path | None = None, progress: bool = True) -> dict:
     torch.manual_seed(cfg.seed)
     out = Path(out)
+    run = out / 'train'
     state = {'step': 0, 'train': asdict(cfg), 'history': []}
-    if (out / STATE).exists():
-        state = json.loads((out / STATE).read_text())
+    if (run / STATE).exists():
+        state = json.loads((run / STATE).read_text())
         if state['train']['stage'] != cfg.stage:
-            raise CheckpointError(f'{out / STATE}: a stage {state["train"]["stage"]} run, not stage {cfg.stage}')
-        model = load_generator(out)
+            raise CheckpointError(f'{run / STATE}: a stage {state["train"]["stage"]} run, not stage {cfg.stage}')
+        model = load_generator(run)
         if model.config != gcfg:
             raise CheckpointError(f'{out}: the checkpoint was built with another generator config')
     elif init is not None:
@@ -142,7 +146,7 @@ def train(data: Data, cfg: TrainConfig, gcfg: GeneratorConfig, out: Path, *, nul
     model.train()
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr)
     if state['step']:
-        checkpoint.load_optimizer(out, opt)
+        checkpoint.load_optimizer(run, opt)
     scheduler = make_scheduler(gcfg)
     pairs = keyframe_pairs(data.keys)
     frames_index = all_frames([len(f) for f in data.frames])
@@ -170,9 +174,10 @@ def train(data: Data, cfg: TrainConfig, gcfg: GeneratorConfig, out: Path, *, nul
         if state['step'] % 50 == 0 or state['step'] == cfg.steps:
             state['history'].append({'step': state['step'], 'loss': float(loss.item())})
         if state['step'] % cfg.checkpoint_every == 0 or state['step'] == cfg.steps:
-            save_generator(out, model)
-            checkpoint.save_optimizer(out, opt)
-            (out / STATE).write_text(json.dumps(state, indent=1) + '\n')
+            save_generator(out, model, half=True)
+            save_generator(run, model)
+            checkpoint.save_optimizer(run, opt)
+            (run / STATE).write_text(json.dumps(state, indent=1) + '\n')
         if cfg.stage == 2 and (state['step'] % cfg.sample_every == 0 or state['step'] == cfg.steps):
             write_grid(model, scheduler, data, pairs, cfg, null, out / 'samples' / f'step_{state["step"]:06d}.png')
     rate = (state['step'] - first) / max(time.monotonic() - start, 1e-9)
@@ -195,6 +200,8 @@ def main(argv=None) -> int:
     ap.add_argument('--sample-every', type=int, default=500)
     ap.add_argument('--checkpoint-every', type=int, default=500)
     ap.add_argument('--size', type=int, default=64, help='image size (px)')
+    ap.add_argument('--channels', type=int_tuple, default=GeneratorConfig.block_out_channels,
+                    help='UNet channels per level, comma-separated (default %(default)s)')
     ap.add_argument('--interval', type=int, default=0,
                     help='stage 2 subgoals every this many steps (SuSIE-style baseline); '
                          '0: the released rule on M (TaKSIE)')
@@ -215,7 +222,8 @@ def main(argv=None) -> int:
                                    pretrained=str(args.pretrained.resolve()))
         else:
             text = MiniLMText()
-            gcfg = GeneratorConfig(image_size=args.size, feature_dim=encoder.dim)
+            gcfg = GeneratorConfig(image_size=args.size, feature_dim=encoder.dim,
+                                   block_out_channels=args.channels)
     except (episodes.EpisodeError, CheckpointError, ValueError, OSError) as err:
         ap.exit(1, f'train: error: {err}\n')
     null = tuple(v[0] for v in text.encode(['']))

@@ -26,7 +26,7 @@ def test_default_config_is_the_recommended_one():
     assert model.unet.config.in_channels == 96 and model.unet.config.out_channels == 48
     assert model.unet.config.sample_size == 16
     n = sum(p.numel() for p in model.parameters())
-    assert 5.5e6 < n < 6.5e6
+    assert 1.8e6 < n < 2.3e6  # a float16 checkpoint under 5 MiB
     # level 0 must be at least as wide as one folded image (48 channels), or the output conv
     # cannot represent every 4x4 patch: the eps-prediction 32-channel net failed to overfit one pair
     assert model.unet.config.block_out_channels[0] >= GeneratorConfig().channels

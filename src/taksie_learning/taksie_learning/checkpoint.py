@@ -4,7 +4,10 @@ A checkpoint directory holds
 
 - ``config.json``: ``{"kind": str, "version": int, "config": {field: value, ...}}``, the typed config
   dataclass the module is built from (nested dataclasses and tuples are restored as such);
-- ``model.safetensors``: the module's ``state_dict`` (parameters and buffers), dtype kept.
+- ``model.safetensors``: the module's ``state_dict`` (parameters and buffers), dtype kept, or
+  with ``half=True`` its float32 parameters stored as float16 (about half the file; buffers such
+  as normalisation statistics stay exact). Loading casts them back to the module's dtype, so the
+  loaded model is the saved one with its parameters rounded to float16.
 
 ``kind`` and ``version`` come from the config class (``KIND`` / ``VERSION`` class attributes, else
 its qualified name and 1), so a policy checkpoint cannot be loaded as an encoder by mistake.
@@ -137,16 +140,24 @@ def read_config(directory: str | os.PathLike[str], config_cls: type[C]) -> C:
     return config_from_dict(config_cls, doc['config'], source=str(path))
 
 
-def save(directory: str | os.PathLike[str], config: Any, module: nn.Module) -> Path:
+def save(directory: str | os.PathLike[str], config: Any, module: nn.Module, *,
+         half: bool = False) -> Path:
     """Write ``config.json`` and ``model.safetensors`` for ``module`` built from ``config``.
 
-    Creates ``directory`` if needed; each file is replaced atomically. Returns the directory.
+    ``half``: store float32 parameters as float16 (for published weights; a run that resumes
+    keeps float32). Creates ``directory`` if needed; each file is replaced atomically. Returns the
+    directory.
     """
     out = Path(directory)
     out.mkdir(parents=True, exist_ok=True)
     kind, version = config_kind(type(config))
     doc = {'kind': kind, 'version': version, 'config': config_to_dict(config)}
-    _atomic_save_tensors(out / WEIGHTS_FILE, _unshared(module.state_dict()), {'kind': kind})
+    tensors = _unshared(module.state_dict())
+    if half:
+        params = {name for name, _ in module.named_parameters()}
+        tensors = {k: v.half() if k in params and v.dtype == torch.float32 else v
+                   for k, v in tensors.items()}
+    _atomic_save_tensors(out / WEIGHTS_FILE, tensors, {'kind': kind})
     _atomic_write_bytes(out / CONFIG_FILE, (json.dumps(doc, indent=2, sort_keys=True) + '\n').encode())
     return out
 

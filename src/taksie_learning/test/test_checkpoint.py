@@ -72,6 +72,28 @@ def test_save_load_is_bit_exact(tmp_path):
     assert (doc['kind'], doc['version']) == ('test.net', 3)
 
 
+def test_half_stores_float32_parameters_as_float16_and_loads_them_rounded(tmp_path):
+    config = NetConfig(inner=Inner((2, 6)), out=5)
+    net = _trained_net(config)
+    checkpoint.save(tmp_path / 'full', config, net)
+    checkpoint.save(tmp_path / 'half', config, net, half=True)
+    stored = load_file(str(tmp_path / 'half' / 'model.safetensors'))
+    assert stored['conv.weight'].dtype == torch.float16
+    assert stored['head.weight'].dtype == torch.float64  # only float32 parameters shrink
+    assert stored['norm.running_mean'].dtype == torch.float32  # buffers (statistics) stay exact
+    full = (tmp_path / 'full' / 'model.safetensors').stat().st_size
+    assert (tmp_path / 'half' / 'model.safetensors').stat().st_size < full
+    _, loaded = checkpoint.load(tmp_path / 'half', NetConfig, build)
+    src, dst = net.state_dict(), loaded.state_dict()
+    for key in src:
+        assert src[key].dtype == dst[key].dtype, key  # cast back to the module's dtypes
+        if src[key].dtype == torch.float32 and key in dict(net.named_parameters()):
+            assert torch.equal(dst[key], src[key].half().float()), key
+        else:
+            assert torch.equal(dst[key], src[key]), key
+    assert not torch.equal(loaded.conv.weight, net.conv.weight)  # the rounding is real
+
+
 def test_kind_and_version_are_checked(tmp_path):
     checkpoint.save(tmp_path, NetConfig(), _trained_net(NetConfig()))
     with pytest.raises(CheckpointError, match=r"config\.json.*'test\.net'"):

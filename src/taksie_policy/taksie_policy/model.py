@@ -243,9 +243,10 @@ def build_policy(config: PolicyConfig) -> DiffusionPolicy:
     return DiffusionPolicy(config)
 
 
-def save_policy(directory: str | os.PathLike[str], model: DiffusionPolicy) -> Path:
-    """Write ``model`` as a checkpoint directory (config.json + model.safetensors)."""
-    return checkpoint.save(directory, model.config, model)
+def save_policy(directory: str | os.PathLike[str], model: DiffusionPolicy, *, half: bool = False) -> Path:
+    """Write ``model`` as a checkpoint directory (config.json + model.safetensors); ``half``
+    stores the parameters as float16 (the published checkpoint; resumable runs keep float32)."""
+    return checkpoint.save(directory, model.config, model, half=half)
 
 
 def load_policy(directory: str | os.PathLike[str]) -> DiffusionPolicy:

@@ -5,9 +5,10 @@
 
 Windows of k in [k_min, k_max] steps with the goal at the window's end (the final state repeated
 k_delta times), the same crop and colour jitter on observation and goal, DDPM noise loss on
-action chunks, EMA weights (what --out holds: config.json + model.safetensors, the action
-statistics inside), and the noise loss on held-out demos (name-hash split) every --val-every
-steps. The raw weights, optimizer and run state live in --out/train; rerunning resumes.
+action chunks, EMA weights (what --out holds: config.json + model.safetensors, parameters in
+float16, the action statistics inside), and the noise loss on held-out demos (name-hash split) every --val-every
+steps. The float32 raw and EMA weights, optimizer and run state live in --out/train; rerunning
+resumes.
 Writes --out/train/loss.png.
 """
 from __future__ import annotations
@@ -26,6 +27,7 @@ from tqdm import tqdm
 
 from taksie_learning import checkpoint, episodes
 from taksie_learning.checkpoint import CheckpointError
+from taksie_learning.cli import int_tuple
 from taksie_learning.images import resize_frames
 
 from .data import STATE_DIM, WindowConfig, augment, chunks, extend, robot_state, sample_windows
@@ -139,7 +141,7 @@ def train(demos: Demos, held_out: Demos | None, cfg: TrainConfig, pcfg: PolicyCo
     state = {'step': 0, 'train': asdict(cfg), 'window': asdict(window), 'history': []}
     if (run / STATE).exists():
         state = json.loads((run / STATE).read_text())
-        model, ema = load_policy(run), load_policy(out)
+        model, ema = load_policy(run), load_policy(run / 'ema')
         if model.config != pcfg:
             raise CheckpointError(f'{out}: the run was started with another policy config')
         if state['window'] != asdict(window):
@@ -181,8 +183,9 @@ def train(demos: Demos, held_out: Demos | None, cfg: TrainConfig, pcfg: PolicyCo
         if entry:
             state['history'].append(entry)
         if n % cfg.checkpoint_every == 0 or n == cfg.steps:
-            save_policy(out, ema)
+            save_policy(out, ema, half=True)
             save_policy(run, model)
+            save_policy(run / 'ema', ema)
             checkpoint.save_optimizer(run, opt)
             (run / STATE).write_text(json.dumps(state, indent=1) + '\n')
             plot_losses(state['history'], run / 'loss.png')
@@ -200,6 +203,8 @@ def main(argv=None) -> int:
     ap.add_argument('--goal', choices=('image', 'language'), default='image',
                     help='image: goal-conditioned (D-GCBC); language: instruction-conditioned (D-LCBC)')
     ap.add_argument('--size', type=int, default=64, help='image size (px)')
+    ap.add_argument('--channels', type=int_tuple, default=PolicyConfig.channels,
+                    help='encoder channels, one stride-2 level each, comma-separated (default %(default)s)')
     ap.add_argument('--no-state', action='store_true',
                     help='images (and language) only: no joint positions and gripper width input')
     ap.add_argument('--steps', type=int, default=TrainConfig.steps)
@@ -216,7 +221,8 @@ def main(argv=None) -> int:
     try:
         cfg = TrainConfig(steps=args.steps, batch=args.batch, lr=args.lr, seed=args.seed,
                           val_every=args.val_every, checkpoint_every=args.checkpoint_every)
-        pcfg = PolicyConfig(goal=args.goal, image_size=args.size, state_dim=0 if args.no_state else STATE_DIM)
+        pcfg = PolicyConfig(goal=args.goal, image_size=args.size, channels=args.channels,
+                            state_dim=0 if args.no_state else STATE_DIM)
         window = WindowConfig(k_min=args.k_min, k_max=args.k_max, k_delta=args.k_delta, chunk=pcfg.chunk)
         train_eps, val_eps = episodes.from_arguments(args, log=lambda m: print(m, file=sys.stderr))
     except (episodes.EpisodeError, ValueError, OSError) as err:

@@ -3,6 +3,7 @@ import json
 import numpy as np
 import pytest
 import torch
+from safetensors.torch import load_file
 
 from taksie_policy.data import WindowConfig
 from taksie_policy.model import PolicyConfig, load_policy
@@ -32,6 +33,11 @@ def test_trains_keeps_ema_and_statistics_and_resumes(tmp_path):
     assert float(ema.action_std[0]) == pytest.approx(0.005, rel=0.2)
     assert float(ema.state_mean[0]) == pytest.approx(0.3, abs=0.05)  # the robot state's statistics
     assert any(not torch.equal(a, b) for a, b in zip(ema.parameters(), raw.parameters()))
+    # the published EMA is the run's float32 EMA with its parameters stored as float16
+    exact = load_policy(tmp_path / 'train' / 'ema')
+    assert load_file(str(tmp_path / 'model.safetensors'))['project.weight'].dtype == torch.float16
+    assert all(torch.equal(a, b.half().float()) for a, b in zip(ema.parameters(), exact.parameters()))
+    assert torch.equal(ema.action_std, exact.action_std)
     more = train(demos(3, 0), demos(1, 1), TrainConfig(**{**cfg.__dict__, 'steps': 9}), pcfg, window,
                  tmp_path, progress=False)
     assert more['step'] == 9
