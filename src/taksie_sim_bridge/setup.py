@@ -25,6 +25,7 @@ setup(
             'node = taksie_sim_bridge.node:main',
             'open_drawer = taksie_sim_bridge.open_drawer:main',
             'bench = taksie_sim_bridge.bench:main',
+            'contact = taksie_sim_bridge.contact:main',
         ],
     },
 )

@@ -375,10 +375,11 @@ def evaluate_method(method: Method, units: list, demos: dict, encoder, args) -> 
                   f'({result["wall_s"]} s)', flush=True)
     finally:
         try:
-            ex.estop(True)
+            if ex.context.ok():  # rclpy's own SIGINT / SIGTERM handler may have shut it down first
+                ex.estop(True)
             executor.shutdown()
             ex.destroy_node()
-        finally:  # rclpy's own SIGINT / SIGTERM handler may have shut the context down first
+        finally:
             graph.stop()
             log.close()
 

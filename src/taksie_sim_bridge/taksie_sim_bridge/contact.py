@@ -1,0 +1,94 @@
+"""Benchmark: how hard the pose controller presses when its target lies inside the desk.
+
+    ros2 run taksie_sim_bridge contact [--out out/contact] [--depths 0 1 2 5 10 20 30]
+
+The ROS-free `Bridge` lowers the TCP onto the desk at 15 mm/s until the net contact
+force passes 2 N, then holds pose targets each depth (mm) below that contact height for one
+second. Per depth: the mean contact force over the last quarter second, the peak, and how far the
+TCP actually went down (and the reflex, if one stopped it: the bridge recovers before the next
+depth). The force per mm of target penetration is the controller's contact
+stiffness: a Cartesian impedance controller (what `/target_pose` stands for) gives its
+configured stiffness, a stiff joint position loop gives far more. The contact reflex's threshold
+is lifted to 1000 N for the measurement. Writes contact.json and contact.md to --out.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from .core import Bridge, BridgeConfig, Mode
+
+TOUCH_N = 2.0  # N: the lowering stops at the first contact above this
+SPOT = (0.45, -0.25)  # m, base frame: a free patch of the desk in every scene
+
+
+def press(depths_mm: list, seed: int = 0) -> dict:
+    bridge = Bridge(BridgeConfig(max_contact_force=1000.0), seed=seed)
+    bridge.reset(seed=seed)
+    rate = round(bridge.config.physics_rate)
+    pos, quat = bridge.tcp_pose()
+    target = np.array([SPOT[0], SPOT[1], pos[2]])
+    for _ in range(3 * rate):  # over the spot, well above the desk
+        bridge.command_pose(target, quat, 'base')
+        bridge.step()
+    contact_z = None
+    while target[2] > pos[2] - 0.8:
+        target[2] -= 0.0005
+        bridge.command_pose(target, quat, 'base')
+        for _ in range(rate // 30):
+            bridge.step()
+        if bridge.world.external_force() > TOUCH_N:
+            contact_z = float(bridge.tcp_pose()[0][2])
+            break
+    if contact_z is None:
+        raise RuntimeError('the TCP never touched the desk')
+    rows = []
+    for depth in depths_mm:
+        target[2] = contact_z - depth / 1000
+        forces = []
+        for _ in range(rate):
+            bridge.command_pose(target, quat, 'base')
+            bridge.step()
+            forces.append(bridge.world.external_force())
+            if bridge.mode is Mode.REFLEX:
+                break
+        rows.append({'depth_mm': depth, 'force_mean_n': float(np.mean(forces[-rate // 4:])),
+                     'force_max_n': float(np.max(forces)),
+                     'tcp_below_contact_mm': 1000 * (contact_z - float(bridge.tcp_pose()[0][2])),
+                     'reflex': ', '.join(bridge.errors) or None})
+        bridge.recover()
+    bridge.close()
+    return {'contact_z_m': contact_z, 'rows': rows}
+
+
+def markdown(result: dict) -> str:
+    lines = ['| target below contact (mm) | force, last 0.25 s (N) | peak (N) | TCP below contact (mm) | reflex |',
+             '|---|---|---|---|---|']
+    for r in result['rows']:
+        lines.append(f"| {r['depth_mm']:g} | {r['force_mean_n']:.1f} | {r['force_max_n']:.1f} | "
+                     f"{r['tcp_below_contact_mm']:.1f} | {r['reflex'] or ''} |")
+    return '\n'.join(lines) + '\n'
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
+    parser.add_argument('--out', type=Path, default=Path('out/contact'))
+    parser.add_argument('--depths', type=float, nargs='+', default=[0, 1, 2, 5, 10, 20, 30],
+                        help='target depths below the contact height (mm)')
+    parser.add_argument('--seed', type=int, default=0)
+    args = parser.parse_args(argv)
+    result = press(args.depths, args.seed)
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / 'contact.json').write_text(json.dumps(result, indent=2) + '\n')
+    (args.out / 'contact.md').write_text(markdown(result))
+    print(markdown(result))
+    print(f'wrote {args.out}/contact.json and contact.md')
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
