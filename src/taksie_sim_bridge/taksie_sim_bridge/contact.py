@@ -24,11 +24,12 @@ from .core import Bridge, BridgeConfig, Mode
 
 TOUCH_N = 2.0  # N: the lowering stops at the first contact above this
 SPOT = (0.45, -0.25)  # m, base frame: a free patch of the desk in every scene
+LOWER_STEP = 0.0005  # m the target goes down per LOWER_PERIOD
+LOWER_PERIOD = 1 / 30  # s: 15 mm/s
 
 
 def press(depths_mm: list, seed: int = 0) -> dict:
-    bridge = Bridge(BridgeConfig(max_contact_force=1000.0), seed=seed)
-    bridge.reset(seed=seed)
+    bridge = Bridge(BridgeConfig(max_contact_force=1000.0), seed=seed)  # the scene of seed
     rate = round(bridge.config.physics_rate)
     pos, quat = bridge.tcp_pose()
     target = np.array([SPOT[0], SPOT[1], pos[2]])
@@ -37,9 +38,9 @@ def press(depths_mm: list, seed: int = 0) -> dict:
         bridge.step()
     contact_z = None
     while target[2] > pos[2] - 0.8:
-        target[2] -= 0.0005
+        target[2] -= LOWER_STEP
         bridge.command_pose(target, quat, 'base')
-        for _ in range(rate // 30):
+        for _ in range(round(rate * LOWER_PERIOD)):
             bridge.step()
         if bridge.world.external_force() > TOUCH_N:
             contact_z = float(bridge.tcp_pose()[0][2])
