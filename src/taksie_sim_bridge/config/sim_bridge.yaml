@@ -23,4 +23,8 @@ sim_bridge:
     max_angular_speed: 1.0  # TCP rotation speed cap (rad/s)
     max_target_jump: 0.3  # a pose target farther than this from the TCP is a reflex (m)
     max_contact_force: 60.0  # net external force that triggers a cartesian_reflex (N)
+    contact_filter: 0.02  # time constant of the low-pass the contact force is judged on (s)
+    pose_control: "impedance"  # how /target_pose is tracked: 'impedance' (CRISP, torques) or 'position' (IK, stiff joint motors)
+    stiffness: 600.0  # Cartesian impedance: translational stiffness (N/m)
+    rot_stiffness: 50.0  # Cartesian impedance: rotational stiffness (Nm/rad)
     twist_timeout: 0.1  # a twist older than this halts the arm (s)

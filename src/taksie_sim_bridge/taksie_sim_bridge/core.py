@@ -1,15 +1,19 @@
 """The FR3 stand-in's controller and safety: what the real arm, CRISP and MoveIt Servo would do.
 
-ROS-free. `Bridge` takes commands in the contract's semantics and turns them into joint targets
-for `World` every physics tick:
-- pose targets (CRISP): clipped to `pose_clip` from the current pose, the last one held;
+ROS-free. `Bridge` takes commands in the contract's semantics and turns them into joint torques
+or joint targets for `World` every physics tick:
+- pose targets (CRISP): clipped to `pose_clip` from the current pose, the last one held, and
+  tracked by Cartesian impedance (`impedance.py`: torque control, compliant in contact as CRISP
+  is); `pose_control='position'` tracks them with IK and stiff joint position motors instead;
 - twists (MoveIt Servo, base frame): scaled to the speed caps, halted when older than
-  `twist_timeout` by stamp or by arrival;
+  `twist_timeout` by stamp or by arrival; tracked by IK and joint position motors, as Servo
+  feeds a joint position controller;
 - gripper width (0 .. 0.08 m) and stop.
 The commanded TCP pose moves at most `max_linear_speed` / `max_angular_speed`; joint targets are
 clamped to the FR3 ranges and limited in velocity and acceleration. A violation (joint limit,
-joint velocity, self-collision, Cartesian velocity, contact force, a target jump) is a reflex: motion stops and
-every command is refused until `recover()`, as on the real arm.
+joint velocity, self-collision, Cartesian velocity, contact force, a target jump) is a reflex:
+motion stops and every command is refused until `recover()`, as on the real arm. The contact
+force is judged low-pass filtered (`contact_filter`), as libfranka judges its estimate.
 """
 
 import math
@@ -21,6 +25,7 @@ import numpy as np
 from taksie_common import contract, fr3, geometry, tasks
 from taksie_common.scene_state import SceneState
 
+from . import impedance
 from .world import CameraSpec, World
 
 MAX_REACH = 1.2  # m from the base: a target farther out is absurd, not a jump
@@ -28,6 +33,7 @@ JOINT_LIMIT_MARGIN = 0.02  # rad past a range before it counts as a violation
 VELOCITY_MARGIN = 1.1  # measured joint speed above this times the limit is a violation
 WINDUP = 0.05  # m: the commanded pose never runs farther than this ahead of the measured one
 WINDUP_ANGLE = 0.2  # rad: likewise for its orientation
+POSE_CONTROLS = ('impedance', 'position')
 
 
 class Mode(Enum):
@@ -50,17 +56,23 @@ class BridgeConfig:
     max_target_jump: float = 0.3  # m: a pose target this far from the TCP is a reflex
     twist_timeout: float = contract.TWIST_TIMEOUT
     max_contact_force: float = 60.0  # N of net external force before a cartesian_reflex
+    contact_filter: float = 0.02  # s, time constant of the low-pass the contact force is judged on
+    pose_control: str = 'impedance'  # or 'position': how pose targets are tracked
+    gains: impedance.ImpedanceGains = field(default_factory=impedance.ImpedanceGains)
     camera: CameraSpec = field(default_factory=CameraSpec)
 
     def __post_init__(self):
         checks = (('physics_rate', 30.0, 5000.0), ('max_linear_speed', 0.0, fr3.CARTESIAN_SPEED_HARD),
                   ('max_angular_speed', 0.0, fr3.CARTESIAN_ROT_SPEED_HARD),
                   ('pose_clip', 0.0, 1.0), ('max_target_jump', 0.0, MAX_REACH),
-                  ('twist_timeout', 0.0, 10.0), ('max_contact_force', 0.0, 1000.0))
+                  ('twist_timeout', 0.0, 10.0), ('max_contact_force', 0.0, 1000.0),
+                  ('contact_filter', 0.0, 1.0))
         for name, lo, hi in checks:
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and lo < value <= hi):
                 raise ValueError(f'{name} = {value!r} must lie in ({lo}, {hi}]')
+        if self.pose_control not in POSE_CONTROLS:
+            raise ValueError(f'pose_control = {self.pose_control!r} must be one of {list(POSE_CONTROLS)}')
         ratio = self.physics_rate / self.control_rate if self.control_rate > 0 else 0.0
         if not (ratio >= 1 and abs(ratio - round(ratio)) < 1e-6):
             raise ValueError(f'control_rate = {self.control_rate!r} must divide physics_rate '
@@ -114,6 +126,8 @@ class Bridge:
             self.world.randomize(0 if seed is None else seed)
         self.mode = Mode.IDLE
         self.errors = []
+        self.contact_force = 0.0  # N, low-pass filtered
+        self._posture = self.world.arm_q()  # the impedance controller's nullspace posture
         self._hold_here()
         self._gripper_target = self.world.gripper_width()
         self.world.command_gripper(self._gripper_target)
@@ -182,6 +196,9 @@ class Bridge:
             raise CommandRejected(f'twist of {v:.2f} m/s, {w:.2f} rad/s exceeds the FR3 hard limits '
                                   f'({fr3.CARTESIAN_SPEED_HARD} m/s, {fr3.CARTESIAN_ROT_SPEED_HARD} rad/s)')
         self._refuse_in_reflex()
+        if self.impedance_active:  # joint targets take over from torques where the arm is now
+            q, dq, _ = self.world.arm_state()
+            self._q_cmd, self._dq_cmd = q, np.clip(dq, -fr3.JOINT_VELOCITY, fr3.JOINT_VELOCITY)
         if v > self.config.max_linear_speed:
             lin = lin * (self.config.max_linear_speed / v)
         if w > self.config.max_angular_speed:
@@ -213,6 +230,11 @@ class Bridge:
         return f'recovered from {cleared}'
 
     @property
+    def impedance_active(self) -> bool:
+        """Whether a pose target is being tracked by Cartesian impedance (torque control)."""
+        return self.config.pose_control == 'impedance' and self._target is not None
+
+    @property
     def twist_active(self) -> bool:
         return self._twist is not None and self.time - self._twist_time <= self.config.twist_timeout
 
@@ -224,12 +246,17 @@ class Bridge:
         if self.mode is not Mode.REFLEX:
             if control:
                 self._generate(self._divider * self.dt)
-            # Joint targets advance every physics tick at the velocity the control step chose.
-            self._q_cmd = np.clip(self._q_cmd + self._dq_cmd * self.dt, fr3.JOINT_LOWER,
-                                  fr3.JOINT_UPPER)
-            self.world.command_arm(self._q_cmd, self._dq_cmd)
+            if self.impedance_active:
+                self.world.command_arm_torque(self._impedance_torque())
+            else:
+                # Joint targets advance every physics tick at the velocity the control step chose.
+                self._q_cmd = np.clip(self._q_cmd + self._dq_cmd * self.dt, fr3.JOINT_LOWER,
+                                      fr3.JOINT_UPPER)
+                self.world.command_arm(self._q_cmd, self._dq_cmd)
         self._ticks += 1
         self.world.step()
+        alpha = self.dt / (self.config.contact_filter + self.dt)
+        self.contact_force += alpha * (self.world.external_force() - self.contact_force)
         if control and self.mode is not Mode.REFLEX:
             self._check_safety()
 
@@ -257,6 +284,10 @@ class Bridge:
                                 geometry.rotation_between(prev_quat, self._cmd_quat) / dt)
         moving = (np.linalg.norm(self.commanded_twist[0]) > 1e-4
                   or np.linalg.norm(self.commanded_twist[1]) > 1e-3)
+        if self.impedance_active:
+            settling = np.linalg.norm(w.tcp_velocity()[0]) > 1e-3
+            self.mode = Mode.MOVE if moving or settling else Mode.IDLE
+            return
         self.mode = Mode.MOVE if moving or np.any(np.abs(self._dq_cmd) > 1e-3) else Mode.IDLE
 
         q_des = np.clip(w.ik(self._cmd_pos, self._cmd_quat, self._q_cmd), fr3.JOINT_LOWER,
@@ -286,7 +317,7 @@ class Bridge:
         if np.linalg.norm(lin) > fr3.CARTESIAN_SPEED_HARD or np.linalg.norm(ang) > fr3.CARTESIAN_ROT_SPEED_HARD:
             self._reflex('cartesian_velocity_violation', 'TCP beyond the Cartesian hard limits')
             return
-        force = w.external_force()
+        force = self.contact_force
         if force > self.config.max_contact_force:
             self._reflex('cartesian_reflex', f'external force {force:.0f} N exceeds '
                          f'{self.config.max_contact_force:.0f} N')
@@ -294,6 +325,16 @@ class Bridge:
         touching = w.self_collisions()
         if touching:
             self._reflex('self_collision_avoidance_violation', f'links in contact: {touching}')
+
+    def _impedance_torque(self) -> np.ndarray:
+        w = self.world
+        q, dq, _ = w.arm_state()
+        pos, quat = w.tcp_pose()
+        jacobian, mass, bias = w.arm_dynamics()
+        error = np.concatenate([self._cmd_pos - pos, geometry.rotation_between(quat, self._cmd_quat)])
+        return impedance.torque(self.config.gains, jacobian=jacobian, mass=mass, bias=bias, q=q,
+                                dq=dq, error=error, twist_desired=np.concatenate(self.commanded_twist),
+                                posture=self._posture)
 
     def _reflex(self, error: str, detail: str) -> None:
         self.mode = Mode.REFLEX

@@ -21,11 +21,12 @@ from std_srvs.srv import Trigger
 from taksie_common import contract as c
 from taksie_common import convert, fr3
 from taksie_common.qos import profile
-from taksie_common.ros import float_param, int_param, spin
+from taksie_common.ros import float_param, int_param, spin, text_param
 from taksie_common.scene_state import SceneState, SceneStateError
 from taksie_common.tasks import UnknownTaskError
 
-from .core import Bridge, BridgeConfig, CommandRejected, Mode
+from .core import POSE_CONTROLS, Bridge, BridgeConfig, CommandRejected, Mode
+from .impedance import ImpedanceGains
 from .world import CameraSpec
 
 DIAGNOSTIC_NAME = 'franka_sim: robot state'
@@ -64,6 +65,12 @@ PARAMETERS = {
     'max_angular_speed': (1.0, _float(0.01, fr3.CARTESIAN_ROT_SPEED_HARD, 'TCP rotation speed cap (rad/s)')),
     'max_target_jump': (0.3, _float(0.05, 1.2, 'a pose target farther than this from the TCP is a reflex (m)')),
     'max_contact_force': (60.0, _float(1.0, 1000.0, 'net external force that triggers a cartesian_reflex (N)')),
+    'contact_filter': (0.02, _float(0.001, 1.0, 'time constant of the low-pass the contact force is judged on (s)')),
+    'pose_control': ('impedance', text_param("how /target_pose is tracked: 'impedance' (CRISP, torques) "
+                                             "or 'position' (IK, stiff joint motors)",
+                                             additional_constraints=' or '.join(POSE_CONTROLS))),
+    'stiffness': (600.0, _float(1.0, 5000.0, 'Cartesian impedance: translational stiffness (N/m)')),
+    'rot_stiffness': (50.0, _float(1.0, 500.0, 'Cartesian impedance: rotational stiffness (Nm/rad)')),
     'twist_timeout': (c.TWIST_TIMEOUT, _float(0.01, 10.0, 'a twist older than this halts the arm (s)')),
 }
 
@@ -83,7 +90,12 @@ class SimBridgeNode(Node):
                                           max_angular_speed=p['max_angular_speed'],
                                           max_target_jump=p['max_target_jump'],
                                           twist_timeout=p['twist_timeout'],
-                                          max_contact_force=p['max_contact_force'], camera=camera),
+                                          max_contact_force=p['max_contact_force'],
+                                          contact_filter=p['contact_filter'],
+                                          pose_control=p['pose_control'],
+                                          gains=ImpedanceGains(stiffness=p['stiffness'],
+                                                               rot_stiffness=p['rot_stiffness']),
+                                          camera=camera),
                              seed=p['seed'], gui=p['gui'])
         self.episode = 0
         self.request_id = None

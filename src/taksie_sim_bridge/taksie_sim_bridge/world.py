@@ -2,7 +2,7 @@
 
 ROS-free and command-free: `World` owns the physics client, resets and reads the scene, renders
 the camera and moves joints where it is told. Deciding where to move (targets, limits, safety) is
-`controller.py`'s job.
+`core.py`'s job.
 """
 
 import math
@@ -16,7 +16,6 @@ from taksie_common.scene_state import (BLOCKS, SWITCH_ON, BlockState, SceneState
 
 from . import assets
 
-ARM_EFFORT = np.array([87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0])  # Nm, FR3 torque limits
 FINGER_FORCE = 35.0  # N per finger; the Franka hand's continuous force is 70 N
 FINGER_SPEED = 0.1  # m/s per finger width change
 BUTTON_PRESSED = 0.008  # m of travel that counts as a press
@@ -75,6 +74,7 @@ class World:
         self.lightbulb = 0
         self._button_was_pressed = False
         self.time = 0.0
+        self._torque_control = False
         # Resetting bodies one at a time keeps PyBullet's contact and solver caches from before,
         # so that an episode would depend on the ones run earlier: set_state starts from here.
         self._snapshot = p.saveState()
@@ -280,12 +280,35 @@ class World:
             maxNumIterations=50, residualThreshold=1e-5)
         return np.array(q[:7])
 
+    def arm_dynamics(self) -> tuple:
+        """At the current state: the TCP Jacobian (6, 7; linear rows first), the arm's mass
+        matrix (7, 7) and its gravity + Coriolis torques (7,), the fingers' load included."""
+        p = self._pb
+        q = np.concatenate([self.arm_q(), self.finger_q()]).tolist()
+        dq = np.concatenate([self.arm_state()[1], self.finger_dq()]).tolist()
+        zero = [0.0] * len(q)
+        lin, ang = p.calculateJacobian(self.robot, self.tcp_link, [0.0, 0.0, 0.0], q, zero, zero)
+        jacobian = np.vstack([np.asarray(lin), np.asarray(ang)])[:, :7]
+        mass = np.asarray(p.calculateMassMatrix(self.robot, q))[:7, :7]
+        bias = np.asarray(p.calculateInverseDynamics(self.robot, q, dq, zero))[:7]
+        return jacobian, mass, bias
+
+    def command_arm_torque(self, tau: np.ndarray) -> None:
+        """Joint torques (7,) for the next physics step, the position motors released."""
+        if not self._torque_control:
+            self._pb.setJointMotorControlArray(self.robot, self.arm_joints, pb.VELOCITY_CONTROL,
+                                               forces=[0.0] * 7)
+            self._torque_control = True
+        self._pb.setJointMotorControlArray(self.robot, self.arm_joints, pb.TORQUE_CONTROL,
+                                           forces=np.asarray(tau, dtype=float).tolist())
+
     def command_arm(self, q: np.ndarray, dq: np.ndarray | None = None) -> None:
         """Joint position targets (7,), with the velocity (7,) they move at, if they move."""
         dq = np.zeros(7) if dq is None else dq
+        self._torque_control = False
         self._pb.setJointMotorControlArray(self.robot, self.arm_joints, pb.POSITION_CONTROL,
                                            targetPositions=q.tolist(), targetVelocities=dq.tolist(),
-                                           forces=ARM_EFFORT.tolist(), positionGains=[0.3] * 7,
+                                           forces=fr3.JOINT_TORQUE.tolist(), positionGains=[0.3] * 7,
                                            velocityGains=[1.0] * 7)
 
     def command_gripper(self, width: float) -> None:

@@ -3,6 +3,7 @@
 import math
 
 import numpy as np
+import pybullet
 import pytest
 
 from taksie_common import fr3, geometry
@@ -144,17 +145,72 @@ def test_self_collision_is_a_reflex(bridge):
     bridge.command_gripper(0.04)  # the hand is a device of its own, as on the real arm
 
 
-def test_pressing_into_the_desk_is_a_contact_reflex_not_a_push_through(bridge):
-    pos, quat = bridge.tcp_pose()
-    target = np.array([0.5, 0.0, -0.05])  # 5 cm below the desk top
-    for _ in range(150):
-        if bridge.mode is Mode.REFLEX:
+def _press_into_desk(b: Bridge, seconds: float = 4.0) -> list:
+    """Moves over the desk, lowers the target 2 mm per 15 Hz step to 5 cm inside it and holds
+    there; returns the filtered contact force of every physics tick."""
+    pos, quat = b.tcp_pose()
+    target = np.array([0.5, 0.0, 0.04])
+    while np.linalg.norm(target - b.tcp_pose()[0]) > 0.005:
+        here = b.tcp_pose()[0]
+        b.command_pose(here + _towards(target - here, 0.08), quat, 'base')
+        run(b, 1 / 15)
+    forces = []
+    for _ in range(int(seconds * 15)):
+        if b.mode is Mode.REFLEX:
             break
-        here = bridge.tcp_pose()[0]
-        bridge.command_pose(here + _towards(target - here, 0.08), quat, 'base')
-        run(bridge, 1 / 15)
-    assert bridge.errors == ['cartesian_reflex']
-    assert bridge.tcp_pose()[0][2] > -0.01  # the fingertips stopped at the surface
+        target[2] = max(target[2] - 0.002, -0.05)
+        b.command_pose(target, quat, 'base')
+        run(b, 1 / 15, lambda b: forces.append(b.contact_force))
+    return forces
+
+
+def test_impedance_presses_into_the_desk_with_its_stiffness_not_a_reflex(bridge):
+    forces = _press_into_desk(bridge)
+    assert bridge.mode is not Mode.REFLEX
+    assert bridge.tcp_pose()[0][2] > -0.005  # the fingertips stopped at the surface
+    # The commanded pose runs at most WINDUP (5 cm) ahead of the TCP: K * 0.05 = 30 N.
+    assert np.mean(forces[-15:]) == pytest.approx(bridge.config.gains.stiffness * 0.05, rel=0.25)
+
+
+@pytest.mark.parametrize('config', [
+    dict(max_contact_force=20.0),  # the impedance's 30 N beyond a lowered threshold
+    dict(pose_control='position'),  # a stiff joint loop presses far harder
+])
+def test_contact_force_beyond_the_threshold_is_a_reflex(config):
+    b = Bridge(BridgeConfig(camera=CameraSpec(width=32, height=32), **config), seed=1)
+    _press_into_desk(b)
+    assert b.errors == ['cartesian_reflex']
+    assert b.tcp_pose()[0][2] > -0.01
+    b.close()
+
+
+def test_impedance_yields_to_a_push_by_its_stiffness(bridge):
+    pos, quat = bridge.tcp_pose()
+    bridge.command_pose(pos, quat, 'base')
+    push = 10.0  # N along +y at the TCP
+    w = bridge.world
+
+    def pushed(b):
+        w._pb.applyExternalForce(w.robot, w.tcp_link, [0.0, push, 0.0], b.tcp_pose()[0].tolist(),
+                                 pybullet.WORLD_FRAME)
+    run(bridge, 2.0, pushed)
+    moved = bridge.tcp_pose()[0] - pos
+    assert moved[1] == pytest.approx(push / bridge.config.gains.stiffness, rel=0.2)
+    run(bridge, 2.0)  # let go: back to the target
+    assert np.linalg.norm(bridge.tcp_pose()[0] - pos) < 0.001
+
+
+def test_a_twist_after_pose_targets_takes_over_where_the_arm_is(bridge):
+    pos, quat = bridge.tcp_pose()
+    bridge.command_pose(pos + np.array([0.05, 0.0, 0.0]), quat, 'base')
+    run(bridge, 0.15)  # moving under impedance
+    assert bridge.impedance_active
+    start = bridge.tcp_pose()[0]
+    bridge.command_twist([0.0, 0.0, 0.0], [0.0, 0.0, 0.0], 'base', bridge.time)
+    assert not bridge.impedance_active
+    run(bridge, 1.0)
+    assert np.linalg.norm(bridge.tcp_pose()[0] - start) < 0.03  # stopped, no jump back to pos
+    assert bridge.mode is Mode.IDLE
 
 
 def _towards(d: np.ndarray, step: float) -> np.ndarray:
@@ -220,7 +276,8 @@ def test_seeds_give_different_scenes(bridge):
 @pytest.mark.parametrize('bad', [
     dict(physics_rate=0.0), dict(max_linear_speed=5.0), dict(max_linear_speed=math.nan),
     dict(control_rate=100.0), dict(pose_clip=0.5, max_target_jump=0.3),
-    dict(camera=CameraSpec(width=4, height=4)),
+    dict(camera=CameraSpec(width=4, height=4)), dict(pose_control='torque'),
+    dict(contact_filter=-0.1),
 ])
 def test_bad_configuration_is_refused_with_the_parameter_named(bad):
     with pytest.raises(ValueError, match=next(iter(bad)) if 'camera' not in bad else 'camera'):
