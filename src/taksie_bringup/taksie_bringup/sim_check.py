@@ -33,7 +33,8 @@ from taksie_learning import episodes, representation, subgoals
 from taksie_policy.core import PolicyRunner, SafetyConfig, UnsafeAction, safe_target
 from taksie_policy.data import robot_state
 from taksie_policy.model import load_policy
-from taksie_sim_bridge.core import Bridge, BridgeConfig, Mode
+from taksie_sim_bridge.core import POSE_CONTROLS, Bridge, BridgeConfig, Mode
+from taksie_sim_bridge.impedance import ImpedanceGains
 from taksie_sim_bridge.world import CameraSpec
 
 CONTROL_RATE = 15.0
@@ -136,6 +137,10 @@ def main(argv=None) -> int:
                     help='translation cap per control step (m), as the policy node\'s max_step')
     ap.add_argument('--measured', dest='integrate', action='store_false',
                     help='apply each action to the measured pose, not to the previous target')
+    ap.add_argument('--pose-control', choices=POSE_CONTROLS, default=BridgeConfig.pose_control,
+                    help="how the bridge tracks pose targets")
+    ap.add_argument('--stiffness', type=float, default=ImpedanceGains.stiffness,
+                    help='impedance stiffness (N/m)')
     ap.add_argument('--out', type=Path, default=Path('out/sim_check'))
     args = ap.parse_args(argv)
     torch.set_num_threads(1)
@@ -159,7 +164,9 @@ def main(argv=None) -> int:
     if not demos:
         ap.exit(1, f'sim_check: error: no demo with task and seed metadata under {args.demos}\n')
     args.out.mkdir(parents=True, exist_ok=True)
-    bridge = Bridge(BridgeConfig(camera=CameraSpec(width=args.camera, height=args.camera)))
+    bridge = Bridge(BridgeConfig(camera=CameraSpec(width=args.camera, height=args.camera),
+                                 pose_control=args.pose_control,
+                                 gains=ImpedanceGains(stiffness=args.stiffness)))
     evaluator = (ProgressEvaluator(encoder, EvaluatorConfig(lam=args.lam, control_rate=CONTROL_RATE))
                  if encoder is not None else None)
     rows = []
