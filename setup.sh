@@ -7,7 +7,7 @@ if [ ! -x venv/bin/python ]; then
   "$PYTHON" -m venv venv
   touch venv/COLCON_IGNORE  # the venv holds package.xml files of the ROS wheels
 fi
-venv/bin/python -m pip install --disable-pip-version-check -q -r requirements.txt
+venv/bin/python -m pip install --disable-pip-version-check --no-cache-dir -q -r requirements.txt
 source tools/env.sh
 colcon build --base-paths src --symlink-install --event-handlers console_cohesion- summary+
 source tools/env.sh

@@ -4,7 +4,9 @@ Each camera frame is compared with the subgoal in force by the cosine similarity
 embeddings in M. The next subgoal is requested when the similarity reaches `delta` ("reached"),
 or when the subgoal has been held `lam` control steps ("timeout"; the paper's lambda). While a
 request waits for its subgoal, it is repeated every `lam` steps. Time is counted from the frames'
-own stamps, from the first frame compared with this subgoal.
+own stamps, from the first frame compared with this subgoal. One frame per control step is
+judged: a camera faster than the control rate (30 Hz against 15) would double the cost of
+embedding and decide nothing sooner.
 """
 
 import math
@@ -46,6 +48,7 @@ class ProgressEvaluator:
         self._goal = None  # (D,) embedding of the subgoal in force
         self._since = None  # stamp of the first frame compared with it
         self._requested_at = None  # held steps at the last request for this subgoal
+        self._judged_at = None  # stamp of the last frame judged
 
     @property
     def has_subgoal(self) -> bool:
@@ -55,14 +58,19 @@ class ProgressEvaluator:
         self._goal = self.encoder.embed(image[None])[0]
         self._since = None
         self._requested_at = None
+        self._judged_at = None
 
     def clear(self) -> None:
         self._goal = None
 
     def observe(self, frame: np.ndarray, stamp: float) -> Verdict | None:
-        """The verdict on one camera frame (None while no subgoal is in force)."""
+        """The verdict on one camera frame (None while no subgoal is in force, and for a frame
+        less than one control step after the last one judged)."""
         if self._goal is None:
             return None
+        if self._judged_at is not None and (stamp - self._judged_at) * self.config.control_rate < 1 - EPS:
+            return None
+        self._judged_at = stamp
         similarity = float(cosine_similarity(self.encoder.embed(frame[None])[0], self._goal))
         if self._since is None:
             self._since = stamp

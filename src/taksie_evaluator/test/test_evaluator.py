@@ -41,9 +41,11 @@ def test_a_frame_like_the_subgoal_is_reached(encoder):
 def test_a_dissimilar_frame_times_out_after_lambda_steps_and_asks_again(encoder):
     ev = ProgressEvaluator(encoder, EvaluatorConfig(lam=20, control_rate=15.0))
     ev.set_subgoal(GOAL)
-    requests = [(k, ev.observe(OTHER, k / 30).request) for k in range(0, 90)]  # 30 Hz camera
-    asked = [(k, r) for k, r in requests if r]
+    verdicts = [(k, ev.observe(OTHER, k / 30)) for k in range(0, 90)]  # 30 Hz camera
+    asked = [(k, v.request) for k, v in verdicts if v and v.request]
     assert asked == [(40, 'timeout'), (80, 'timeout')]  # 20 steps at 15 Hz = 40 frames
+    judged = [k for k, v in verdicts if v]
+    assert judged == list(range(0, 90, 2))  # one frame per control step is embedded
     assert ev.observe(OTHER, 3.0).similarity < 0.96
 
 
