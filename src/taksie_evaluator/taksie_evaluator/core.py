@@ -5,8 +5,8 @@ embeddings in M. The next subgoal is requested when the similarity reaches `delt
 or when the subgoal has been held `lam` control steps ("timeout"; the paper's lambda). While a
 request waits for its subgoal, it is repeated every `lam` steps. Time is counted from the frames'
 own stamps, from the first frame compared with this subgoal. One frame per control step is
-judged: a camera faster than the control rate (30 Hz against 15) would double the cost of
-embedding and decide nothing sooner.
+judged: the decisions count control steps, and a camera faster than the control rate (30 Hz
+against 15) would only add embeddings.
 """
 
 import math
