@@ -330,7 +330,7 @@ class Bridge:
         w = self.world
         q, dq, _ = w.arm_state()
         pos, quat = w.tcp_pose()
-        jacobian, mass, bias = w.arm_dynamics()
+        jacobian, mass, bias = w.arm_dynamics(q, dq)
         error = np.concatenate([self._cmd_pos - pos, geometry.rotation_between(quat, self._cmd_quat)])
         return impedance.torque(self.config.gains, jacobian=jacobian, mass=mass, bias=bias, q=q,
                                 dq=dq, error=error, twist_desired=np.concatenate(self.commanded_twist),

@@ -280,12 +280,14 @@ class World:
             maxNumIterations=50, residualThreshold=1e-5)
         return np.array(q[:7])
 
-    def arm_dynamics(self) -> tuple:
-        """At the current state: the TCP Jacobian (6, 7; linear rows first), the arm's mass
-        matrix (7, 7) and its gravity + Coriolis torques (7,), the fingers' load included."""
+    def arm_dynamics(self, q_arm: np.ndarray, dq_arm: np.ndarray) -> tuple:
+        """At the arm state (q_arm, dq_arm) just read: the TCP Jacobian (6, 7; linear rows first),
+        the arm's mass matrix (7, 7) and its gravity + Coriolis torques (7,), the fingers' load
+        included."""
         p = self._pb
-        q = np.concatenate([self.arm_q(), self.finger_q()]).tolist()
-        dq = np.concatenate([self.arm_state()[1], self.finger_dq()]).tolist()
+        fingers = p.getJointStates(self.robot, self.finger_joints)
+        q = list(q_arm) + [s[0] for s in fingers]
+        dq = list(dq_arm) + [s[1] for s in fingers]
         zero = [0.0] * len(q)
         lin, ang = p.calculateJacobian(self.robot, self.tcp_link, [0.0, 0.0, 0.0], q, zero, zero)
         jacobian = np.vstack([np.asarray(lin), np.asarray(ang)])[:, :7]
