@@ -26,6 +26,7 @@ setup(
             'evaluate = taksie_bringup.evaluate:main',
             'say = taksie_bringup.say:main',
             'sim_check = taksie_bringup.sim_check:main',
+            'label_ceiling = taksie_bringup.label_ceiling:main',
         ],
     },
 )

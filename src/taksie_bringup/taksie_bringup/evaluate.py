@@ -52,6 +52,7 @@ from taksie_demos.operator_node import SETTLE_START, DemoClient, Driver, episode
 from taksie_learning import episodes, representation, subgoals
 
 from .filmstrip import filmstrip
+from .report import wilson
 from .runner import Graph, GraphError, NodeSpec, apply_overrides, parse_set
 
 CONTROL_RATE = 15.0
@@ -382,17 +383,6 @@ def evaluate_method(method: Method, units: list, demos: dict, encoder, args) -> 
         finally:
             graph.stop()
             log.close()
-
-
-def wilson(k: int, n: int) -> tuple[float, float]:
-    """95 % Wilson score interval of k successes in n."""
-    if n == 0:
-        return (0.0, 1.0)
-    z = 1.96
-    p = k / n
-    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
-    half = z * np.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
-    return (max(0.0, centre - half), min(1.0, centre + half))
 
 
 def report(results: dict, args, chain_results: dict | None = None) -> str:

@@ -1,90 +1,144 @@
 """`ros2 run taksie_bringup sim_check`: the policy against the demos' own goals, in one process.
 
-    sim_check --demos bags/eval --goals final --per-task 1
+    sim_check --demos bags/eval --goals keyframes --per-task 4 --workers 2
     sim_check --demos bags/sim --goals replay            # the demos' own action labels
 
 A developer's check, ROS-free and about 5x faster than `evaluate` (which runs the real node graph
-over DDS and is what the README's numbers come from). Per demo: the sim bridge's core is arranged
-as the demo's scene, then every control step (1/15 s of physics) it renders the camera, asks
-`PolicyRunner` for an action, passes it through `safe_target` as the policy node does, and
-commands the pose target and the gripper. Goals: the demo's keyframes advanced by the
-`ProgressEvaluator` (`keyframes`, as gt_subgoals) or its final frame (`final`, as gt_final).
+over DDS). Per demo: the sim bridge's core is arranged as the demo's scene; for the place tasks
+the demo's operator first grasps the block, as it did before its recording started (the task's
+precondition: a block in the hand). Then every control step (1/15 s of physics) it renders the
+camera and runs `PolicyStep`, the policy node's own control step (model, chunk averaging, safety
+filter), and commands the pose target and the gripper. Goals: the demo's keyframes advanced by
+the `ProgressEvaluator` (`keyframes`, as gt_subgoals) or its final frame (`final`, as gt_final).
 `replay` sends the demo's own action labels instead: the check of the action interface (do the
 labels, executed the way the policy's actions are, reproduce the demonstration?); it runs every
 label, and success means the detector fired on the way.
 
-Writes --out/results.jsonl (one line per rollout: success, steps, reflex, closest and final
-distance of the TCP to the demo's final TCP, the largest contact force) and --out/summary.md.
+Writes --out/results.jsonl (one line per rollout: success, steps, reflex, the detector's progress
+toward its threshold, closest and final distance of the TCP to the demo's final TCP, the largest
+contact force), --out/summary.json (successes, rollouts and 95 % intervals, overall and per task
+category) and --out/summary.md.
 """
 from __future__ import annotations
 
 import argparse
 import json
+import multiprocessing
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import torch
 
-from taksie_demos.operator import Style, arrange
+from taksie_common import tasks
+from taksie_demos.operator import PRELUDE_TASKS, Operator, Style, arrange
 from taksie_evaluator.core import EvaluatorConfig, ProgressEvaluator
 from taksie_learning import episodes, representation, subgoals
-from taksie_policy.core import PolicyRunner, SafetyConfig, UnsafeAction, safe_target
-from taksie_policy.data import robot_state
+from taksie_policy.core import PolicyRunner, PolicyStep, SafetyConfig, UnsafeAction, gripper_state, safe_target
 from taksie_policy.model import load_policy
 from taksie_sim_bridge.core import POSE_CONTROLS, Bridge, BridgeConfig, Mode
 from taksie_sim_bridge.impedance import ImpedanceGains
 from taksie_sim_bridge.world import CameraSpec
 
+from .report import rate_cell, table, wilson
+
 CONTROL_RATE = 15.0
 SETTLE_TICKS = 48  # 0.2 s at 240 Hz, as the operator's SETTLE_START
+PRELUDE_STEPS = 450  # control steps the operator may take to grasp the block (its own MAX_STEPS)
 
 
-def rollout(bridge: Bridge, demo: episodes.Episode, goals: str, runner: PolicyRunner | None,
-            evaluator: ProgressEvaluator | None, keyframes: np.ndarray | None, steps: int,
-            safety: SafetyConfig, integrate: bool) -> dict:
-    task, seed = demo.metadata['task'], int(demo.metadata['seed'])
+@dataclass
+class Setup:
+    """What every rollout of one run shares."""
+
+    bridge: Bridge
+    goals: str
+    policy: PolicyStep | None
+    evaluator: ProgressEvaluator | None
+    encoder: object | None
+    steps: int
+    safety: SafetyConfig
+    integrate: bool
+
+
+def run_prelude(bridge: Bridge, operator: Operator, ticks: int) -> bool:
+    """The operator's unrecorded set-up (the place tasks' grasp), with Servo twists as its teleop
+    sends them; True once its demonstration proper begins."""
+    for _ in range(PRELUDE_STEPS):
+        if operator.phase != 'prelude':
+            return True
+        pos, quat = bridge.tcp_pose()
+        cmd = operator.update(pos, quat, bridge.world.gripper_width(), bridge.time)
+        bridge.command_gripper(cmd.gripper)
+        if cmd.enable:
+            bridge.command_twist(cmd.linear, cmd.angular, 'base', bridge.time)
+        for _ in range(ticks):
+            bridge.step()
+    return operator.phase != 'prelude'
+
+
+def start(bridge: Bridge, task: str, seed: int, ticks: int) -> bool:
+    """The demo's start scene, its precondition set up as the demonstrator did; False when the
+    scene cannot be arranged or the grasp of a place task failed."""
     rng = np.random.default_rng(seed)
-    Style.sample(rng)  # the operator drew its style first; the scene's draws follow
-    start = arrange(task, bridge.reset(seed=seed), rng)
-    if start is None:
-        return {'task': task, 'seed': seed, 'success': False, 'reason': 'cannot arrange'}
-    bridge.reset(state=start)
-    ticks = round(bridge.config.physics_rate / CONTROL_RATE)
+    style = Style.sample(rng)  # the operator drew its style first; the scene's draws follow
+    scene = arrange(task, bridge.reset(seed=seed), rng)
+    if scene is None:
+        return False
+    bridge.reset(state=scene)
     for _ in range(SETTLE_TICKS):
         bridge.step()
+    if task in PRELUDE_TASKS and not run_prelude(bridge, Operator(task, scene, rng, style), ticks):
+        return False
+    pos, quat = bridge.tcp_pose()
+    bridge.command_pose(pos, quat, 'base')  # the demonstration starts from rest
+    for _ in range(ticks):
+        bridge.step()
+    return True
+
+
+def rollout(s: Setup, demo: episodes.Episode, keyframes: np.ndarray | None) -> dict:
+    bridge, world = s.bridge, s.bridge.world
+    task, seed = demo.metadata['task'], int(demo.metadata['seed'])
+    ticks = round(bridge.config.physics_rate / CONTROL_RATE)
+    if not start(bridge, task, seed, ticks):
+        return {'task': task, 'seed': seed, 'demo': demo.name, 'success': False, 'progress': 0.0,
+                'reason': 'cannot set up the start scene'}
     bridge.set_task(task)
-    goal_index, goal = 0, (keyframes[0] if goals == 'keyframes' else demo.frames[-1])
-    if evaluator is not None:
-        evaluator.set_subgoal(goal)
-    if runner is not None:
-        runner.reset()
-    world, final_tcp = bridge.world, demo.ee_pose[-1, :3]
-    reference = bridge.tcp_pose() if integrate else None
-    success, closest, refused, force = False, np.inf, 0, 0.0
-    n = len(demo.actions) if goals == 'replay' else steps
+    task_def, scene0 = tasks.get(task), bridge.scene_state()
+    goal_index, goal = 0, (keyframes[0] if s.goals == 'keyframes' else demo.frames[-1])
+    if s.evaluator is not None:
+        s.evaluator.set_subgoal(goal)
+    if s.policy is not None:
+        s.policy.hold(world.gripper_width())  # every rollout starts from the gripper the scene gives
+    final_tcp = demo.ee_pose[-1, :3]
+    reference = bridge.tcp_pose() if s.integrate else None
+    success, closest, refused, force, progress = False, np.inf, 0, 0.0, 0.0
+    n = len(demo.actions) if s.goals == 'replay' else s.steps
     for t in range(n):
         frame = world.render()
-        if evaluator is not None and t:  # the evaluator judges the frame the policy is about to see
-            verdict = evaluator.observe(frame, t / CONTROL_RATE)
+        if s.evaluator is not None and t:  # the evaluator judges the frame the policy is about to see
+            verdict = s.evaluator.observe(frame, t / CONTROL_RATE)
             if verdict and verdict.request and goal_index < len(keyframes) - 1:
                 goal_index += 1
                 goal = keyframes[goal_index]
-                evaluator.set_subgoal(goal)
+                s.evaluator.set_subgoal(goal)
         pos, quat = bridge.tcp_pose()
-        if goals == 'replay':
-            action = demo.actions[t]
-        else:
-            state = robot_state(world.arm_q(), world.gripper_width()) if runner.model.config.state_dim else None
-            action = runner.act(frame, goal, state=state)
         try:
-            target, tquat, grip, _ = safe_target(action, pos, quat, safety, reference)
-        except UnsafeAction:
+            if s.goals == 'replay':
+                target, tquat, grip, _ = safe_target(demo.actions[t], pos, quat, s.safety, reference)
+                reference = (target, tquat) if s.integrate else None
+            else:
+                cmd = s.policy.step(frame, pos, quat, goal=goal, arm_q=world.arm_q(), width=world.gripper_width())
+                target, tquat, grip = cmd.position, cmd.orientation, cmd.gripper
+        except UnsafeAction:  # as the node: hold where the arm is and start over
             refused += 1
-            target, tquat, grip = pos, quat, 1.0 if action[6] >= 0 else -1.0
-        if integrate:
-            reference = (target, tquat)
+            target, tquat, grip = pos, quat, gripper_state(world.gripper_width())
+            if s.policy is not None:
+                s.policy.hold(world.gripper_width())
+            reference = bridge.tcp_pose() if s.integrate else None
         bridge.command_pose(target, tquat, 'base')
         bridge.command_gripper(0.08 if grip > 0 else 0.0)
         for _ in range(ticks):
@@ -95,11 +149,13 @@ def rollout(bridge: Bridge, demo: episodes.Episode, goals: str, runner: PolicyRu
         closest = min(closest, float(np.linalg.norm(bridge.tcp_pose()[0] - final_tcp)))
         if bridge.mode is Mode.REFLEX:
             break
-        if bridge.task_success()[1]:
+        progress = max(progress, task_def.progress(scene0, bridge.scene_state()))
+        if progress >= 1.0:
             success = True
-            if goals != 'replay':  # a replay runs to its end: its final TCP is the check
+            if s.goals != 'replay':  # a replay runs to its end: its final TCP is the check
                 break
-    return {'task': task, 'seed': seed, 'demo': demo.name, 'success': success, 'steps': t + 1,
+    return {'task': task, 'category': task_def.category, 'seed': seed, 'demo': demo.name, 'success': success,
+            'steps': t + 1, 'progress': round(progress, 3),
             'reflex': bridge.errors[0] if bridge.errors else None,
             'reflex_detail': getattr(bridge, 'reflex_detail', None) if bridge.errors else None,
             'closest_m': round(closest, 4),
@@ -107,19 +163,74 @@ def rollout(bridge: Bridge, demo: episodes.Episode, goals: str, runner: PolicyRu
             'max_force_n': round(force, 1), 'subgoals': goal_index + 1, 'refused': refused}
 
 
-def summary(rows: list[dict], args) -> str:
+def counts(rows: list) -> dict:
     k, n = sum(r['success'] for r in rows), len(rows)
-    reflex = sum(bool(r.get('reflex')) for r in rows)
-    closest = np.median([r['closest_m'] for r in rows if 'closest_m' in r]) if rows else float('nan')
-    lines = [f'sim_check --goals {args.goals} on {args.demos} ({args.policy if args.goals != "replay" else "labels"},'
-             f' targets {"integrated" if args.integrate else "from the measured pose"})', '',
-             '| rollouts | success | ended by a reflex | median closest TCP distance to the demo\'s final TCP |',
-             '|---|---|---|---|', f'| {n} | {k} ({100 * k / max(n, 1):.1f} %) | {reflex} | {100 * closest:.1f} cm |',
-             '', '| task | seed | success | steps | reflex | closest (cm) |', '|---|---|---|---|---|---|']
-    for r in rows:
-        lines.append(f'| {r["task"]} | {r["seed"]} | {"yes" if r["success"] else "no"} | {r.get("steps", "")} | '
-                     f'{r.get("reflex") or ""} | {100 * r.get("closest_m", float("nan")):.1f} |')
-    return '\n'.join(lines) + '\n'
+    lo, hi = wilson(k, n)
+    return {'successes': k, 'rollouts': n, 'rate': round(k / max(n, 1), 4), 'ci95': [round(lo, 4), round(hi, 4)]}
+
+
+def summary(rows: list, command: str) -> tuple[dict, str]:
+    categories = sorted({r.get('category') or tasks.get(r['task']).category for r in rows})
+    per_cat = {c: [r for r in rows if (r.get('category') or tasks.get(r['task']).category) == c] for c in categories}
+    failed = [r for r in rows if not r['success']]
+    data = dict(counts(rows), command=command,
+                reflexes=sum(bool(r.get('reflex')) for r in rows),
+                median_progress_of_failures=round(float(np.median([r.get('progress', 0.0) for r in failed])), 3)
+                if failed else None,
+                categories={c: counts(v) for c, v in per_cat.items()})
+    closest = [r['closest_m'] for r in rows if 'closest_m' in r]
+    text = [f'`{command}`', '',
+            table(['rollouts', 'success (95 % CI)', 'ended by a reflex', 'median progress of the failures',
+                   'median closest TCP distance to the demo\'s final TCP'],
+                  [[len(rows), rate_cell(data['successes'], len(rows)), data['reflexes'],
+                    data['median_progress_of_failures'], f'{100 * np.median(closest):.1f} cm' if closest else '']]),
+            table(['category', 'success (95 % CI)'], [[c, rate_cell(sum(r['success'] for r in v), len(v))]
+                                                      for c, v in per_cat.items()]),
+            table(['task', 'seed', 'success', 'steps', 'progress', 'reflex', 'closest (cm)'],
+                  [[r['task'], r['seed'], 'yes' if r['success'] else 'no', r.get('steps', ''),
+                    f'{r.get("progress", 0.0):.2f}', r.get('reflex') or '',
+                    f'{100 * r.get("closest_m", float("nan")):.1f}'] for r in rows])]
+    return data, '\n'.join(text)
+
+
+_WORKER: dict = {}
+
+
+def _init_worker(args) -> None:
+    torch.set_num_threads(1)
+    encoder = representation.load_encoder(args.encoder) if args.goals == 'keyframes' else None
+    safety = SafetyConfig(max_step=args.max_step)
+    policy = None
+    if args.goals != 'replay':
+        policy = PolicyStep(PolicyRunner(load_policy(args.policy)), safety, chain=args.integrate)
+    bridge = Bridge(BridgeConfig(camera=CameraSpec(width=args.camera, height=args.camera),
+                                 pose_control=args.pose_control, gains=ImpedanceGains(stiffness=args.stiffness)))
+    evaluator = (ProgressEvaluator(encoder, EvaluatorConfig(lam=args.lam, control_rate=CONTROL_RATE))
+                 if encoder is not None else None)
+    _WORKER['setup'] = Setup(bridge, args.goals, policy, evaluator, encoder, args.steps, safety, args.integrate)
+
+
+def _run_one(demo: episodes.Episode) -> dict:
+    s: Setup = _WORKER['setup']
+    started = time.monotonic()
+    keyframes = demo.frames[subgoals.select_released(s.encoder.embed(demo.frames))] if s.encoder else None
+    row = rollout(s, demo, keyframes)
+    row['wall_s'] = round(time.monotonic() - started, 1)
+    return row
+
+
+def choose(eps: list, wanted: set, per_task: int) -> list:
+    """The demos to roll out from: each task's first ``per_task`` by name (0: all)."""
+    counts_, demos = {}, []
+    for ep in sorted(eps, key=lambda e: e.name):
+        task = ep.metadata.get('task')
+        if task is None or 'seed' not in ep.metadata or (wanted and task not in wanted):
+            continue
+        if per_task and counts_.get(task, 0) >= per_task:
+            continue
+        counts_[task] = counts_.get(task, 0) + 1
+        demos.append(ep)
+    return demos
 
 
 def main(argv=None) -> int:
@@ -130,9 +241,10 @@ def main(argv=None) -> int:
     ap.add_argument('--encoder', type=Path, default=Path('checkpoints/representation'))
     ap.add_argument('--lambda', dest='lam', type=int, default=60, help='steps a keyframe may be held')
     ap.add_argument('--tasks', default='', help='comma-separated task names (default: all)')
-    ap.add_argument('--per-task', type=int, default=1, help='demos per task (0: all)')
+    ap.add_argument('--per-task', type=int, default=4, help='demos per task (0: all)')
     ap.add_argument('--steps', type=int, default=360)
     ap.add_argument('--camera', type=int, default=96)
+    ap.add_argument('--workers', type=int, default=1, help='processes, one core each')
     ap.add_argument('--max-step', type=float, default=SafetyConfig.max_step,
                     help='translation cap per control step (m), as the policy node\'s max_step')
     ap.add_argument('--measured', dest='integrate', action='store_false',
@@ -143,48 +255,41 @@ def main(argv=None) -> int:
                     help='impedance stiffness (N/m)')
     ap.add_argument('--out', type=Path, default=Path('out/sim_check'))
     args = ap.parse_args(argv)
-    torch.set_num_threads(1)
+    command = 'sim_check ' + ' '.join(sys.argv[1:] if argv is None else argv)
+    wanted = set(args.tasks.split(',')) - {''}
+    for name in wanted:
+        try:
+            tasks.get(name)
+        except tasks.UnknownTaskError as err:
+            ap.exit(2, f'sim_check: error: {err}\n')
+    if args.workers < 1:
+        ap.exit(2, 'sim_check: error: --workers must be at least 1\n')
     try:
         eps = episodes.load_all(args.demos, log=lambda m: print(m, file=sys.stderr))
-        runner = None if args.goals == 'replay' else PolicyRunner(load_policy(args.policy))
-        encoder = representation.load_encoder(args.encoder) if args.goals == 'keyframes' else None
+        if args.goals != 'replay' and load_policy(args.policy).config.goal != 'image':
+            ap.exit(2, f'sim_check: error: {args.policy} is not goal-image conditioned\n')
+        if args.goals == 'keyframes':
+            representation.load_encoder(args.encoder)
     except (episodes.EpisodeError, ValueError, OSError) as err:
         ap.exit(1, f'sim_check: error: {err}\n')
-    if runner is not None and runner.model.config.goal != 'image':
-        ap.exit(2, f'sim_check: error: {args.policy} is not goal-image conditioned\n')
-    wanted, per_task, demos = set(args.tasks.split(',')) - {''}, {}, []
-    for ep in sorted(eps, key=lambda e: e.name):
-        task = ep.metadata.get('task')
-        if task is None or 'seed' not in ep.metadata or (wanted and task not in wanted):
-            continue
-        if args.per_task and per_task.get(task, 0) >= args.per_task:
-            continue
-        per_task[task] = per_task.get(task, 0) + 1
-        demos.append(ep)
+    demos = choose(eps, wanted, args.per_task)
     if not demos:
         ap.exit(1, f'sim_check: error: no demo with task and seed metadata under {args.demos}\n')
     args.out.mkdir(parents=True, exist_ok=True)
-    bridge = Bridge(BridgeConfig(camera=CameraSpec(width=args.camera, height=args.camera),
-                                 pose_control=args.pose_control,
-                                 gains=ImpedanceGains(stiffness=args.stiffness)))
-    evaluator = (ProgressEvaluator(encoder, EvaluatorConfig(lam=args.lam, control_rate=CONTROL_RATE))
-                 if encoder is not None else None)
     rows = []
-    with (args.out / 'results.jsonl').open('w') as f:
-        for i, demo in enumerate(demos):
-            started = time.monotonic()
-            keyframes = demo.frames[subgoals.select_released(encoder.embed(demo.frames))] if encoder else None
-            row = rollout(bridge, demo, args.goals, runner, evaluator, keyframes, args.steps,
-                          SafetyConfig(max_step=args.max_step), args.integrate)
-            row['wall_s'] = round(time.monotonic() - started, 1)
+    ctx = multiprocessing.get_context('spawn')
+    with ctx.Pool(args.workers, initializer=_init_worker, initargs=(args,)) as pool, \
+            (args.out / 'results.jsonl').open('w') as f:
+        for i, row in enumerate(pool.imap(_run_one, demos)):
             rows.append(row)
             f.write(json.dumps(row) + '\n')
             f.flush()
             print(f'{i + 1}/{len(demos)} {row["task"]}: {"success" if row["success"] else "failure"} '
                   f'in {row.get("steps")} steps{" (" + row["reflex"] + ")" if row.get("reflex") else ""}, '
-                  f'closest {row.get("closest_m", float("nan")):.3f} m', flush=True)
-    bridge.close()
-    text = summary(rows, args)
+                  f'progress {row.get("progress", 0.0):.2f}, closest {row.get("closest_m", float("nan")):.3f} m',
+                  flush=True)
+    data, text = summary(rows, command)
+    (args.out / 'summary.json').write_text(json.dumps(data, indent=1) + '\n')
     (args.out / 'summary.md').write_text(text)
     print(text)
     return 0

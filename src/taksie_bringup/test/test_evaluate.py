@@ -4,7 +4,7 @@ import argparse
 import pytest
 
 from taksie_bringup.evaluate import (METHODS, Chain, chain_seeds, method_graph, parse_shard, plot_chains,
-                                     report, row_key, wilson)
+                                     report, row_key)
 
 
 def test_every_method_builds_its_graph():
@@ -17,12 +17,6 @@ def test_every_method_builds_its_graph():
     assert method_graph(METHODS['lcbc'], 96, 1.0)[-1].parameters['checkpoint'] == 'checkpoints/policy_lcbc'
     g = method_graph(METHODS['taksie'], 64, 2.0, {'policy.command_mode': 'twist'})
     assert g[0].parameters['camera_width'] == 64 and g[-1].parameters['command_mode'] == 'twist'
-
-
-def test_wilson_interval():
-    lo, hi = wilson(8, 10)
-    assert lo == pytest.approx(0.490, abs=1e-3) and hi == pytest.approx(0.943, abs=1e-3)
-    assert wilson(0, 5)[0] == 0.0 and wilson(5, 5)[1] == 1.0 and wilson(0, 0) == (0.0, 1.0)
 
 
 def test_report_counts_successes_per_method_and_task():

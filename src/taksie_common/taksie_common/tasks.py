@@ -4,7 +4,8 @@ A detector judges success from the scene state at the start of the task and now,
 (`calvin_env` thresholds: drawer 0.12 m, slider 0.15 m, block push 0.1 m, lift 0.05 m,
 rotation 60 deg). The antonym instruction is the generator's negative prompt (empty when the task
 has no opposite). A precondition says whether the task makes sense from a scene state, which the
-long-horizon chain sampler needs.
+long-horizon chain sampler needs. A progress measure says how far the detector's quantity moved
+toward its threshold (0 none, 1 there), so that a failed rollout shows how near it came.
 """
 
 import math
@@ -13,7 +14,7 @@ from typing import Callable
 
 import numpy as np
 
-from .scene_state import BLOCKS, DRAWER_RANGE, SLIDER_RANGE, SceneState
+from .scene_state import BLOCKS, DRAWER_RANGE, SLIDER_RANGE, SWITCH_ON, SceneState
 
 DRAWER_MOVE = 0.12
 SLIDER_MOVE = 0.15
@@ -26,6 +27,7 @@ STACK_DZ = 0.02  # the top block's centre is at least this much above the lower 
 
 Detector = Callable[[SceneState, SceneState], bool]
 Precondition = Callable[[SceneState], bool]
+Progress = Callable[[SceneState, SceneState], float]
 
 
 @dataclass(frozen=True)
@@ -36,6 +38,15 @@ class Task:
     antonym: str | None  # name of the opposite task, or None
     success: Detector
     precondition: Precondition
+    measure: Progress | None = None  # the detector's quantity toward its threshold; None: success only
+
+    def progress(self, start: SceneState, now: SceneState) -> float:
+        """How far the scene moved from ``start`` toward success, in [0, 1] (1 on success)."""
+        if self.success(start, now):
+            return 1.0
+        if self.measure is None:
+            return 0.0
+        return float(min(max(self.measure(start, now), 0.0), 1.0))
 
     @property
     def negative_prompt(self) -> str:
@@ -159,6 +170,46 @@ def _unstacked(s: SceneState, n: SceneState) -> bool:
     return False
 
 
+# --- progress toward the thresholds -----------------------------------------------------------
+
+def _joint_progress(key: str, threshold: float) -> Progress:
+    return lambda s, n: (getattr(n, key) - getattr(s, key)) / threshold
+
+
+def _switch_progress(to: int) -> Progress:
+    """The lightbulb's switch toward the position where the bulb changes."""
+    def progress(s: SceneState, n: SceneState) -> float:
+        need = SWITCH_ON - s.switch if to else s.switch - SWITCH_ON
+        moved = n.switch - s.switch if to else s.switch - n.switch
+        return moved / max(need, 1e-3)
+    return progress
+
+
+def _rotate_progress(block: str, sign: int) -> Progress:
+    def progress(s: SceneState, n: SceneState) -> float:
+        if block not in s.blocks or block not in n.blocks:
+            return 0.0
+        return sign * relative_rpy(s.blocks[block].quat, n.blocks[block].quat)[2] / ROTATE_MIN
+    return progress
+
+
+def _push_progress(block: str, sign: int) -> Progress:
+    def progress(s: SceneState, n: SceneState) -> float:
+        if block not in s.blocks or block not in n.blocks:
+            return 0.0
+        return sign * (n.blocks[block].pos[1] - s.blocks[block].pos[1]) / PUSH_MOVE
+    return progress
+
+
+def _lift_progress(block: str) -> Progress:
+    """Half for the block in the hand, the rest for its height."""
+    def progress(s: SceneState, n: SceneState) -> float:
+        if block not in s.blocks or not _held(n, block):
+            return 0.0
+        return 0.5 + 0.5 * (n.blocks[block].pos[2] - s.blocks[block].pos[2]) / LIFT_HEIGHT
+    return progress
+
+
 # --- preconditions -----------------------------------------------------------------------------
 
 def _always(_: SceneState) -> bool:
@@ -193,21 +244,25 @@ def _drawer_open(s: SceneState) -> bool:
 def _build() -> dict:
     tasks = [
         Task('open_drawer', 'drawer', 'open the drawer', 'close_drawer',
-             _joint_moved('drawer', DRAWER_MOVE), _room('drawer', DRAWER_MOVE, DRAWER_RANGE)),
+             _joint_moved('drawer', DRAWER_MOVE), _room('drawer', DRAWER_MOVE, DRAWER_RANGE),
+             _joint_progress('drawer', DRAWER_MOVE)),
         Task('close_drawer', 'drawer', 'close the drawer', 'open_drawer',
-             _joint_moved('drawer', -DRAWER_MOVE), _room('drawer', -DRAWER_MOVE, DRAWER_RANGE)),
+             _joint_moved('drawer', -DRAWER_MOVE), _room('drawer', -DRAWER_MOVE, DRAWER_RANGE),
+             _joint_progress('drawer', -DRAWER_MOVE)),
         Task('move_slider_left', 'slider', 'move the sliding door to the left', 'move_slider_right',
-             _joint_moved('slider', SLIDER_MOVE), _room('slider', SLIDER_MOVE, SLIDER_RANGE)),
+             _joint_moved('slider', SLIDER_MOVE), _room('slider', SLIDER_MOVE, SLIDER_RANGE),
+             _joint_progress('slider', SLIDER_MOVE)),
         Task('move_slider_right', 'slider', 'move the sliding door to the right', 'move_slider_left',
-             _joint_moved('slider', -SLIDER_MOVE), _room('slider', -SLIDER_MOVE, SLIDER_RANGE)),
+             _joint_moved('slider', -SLIDER_MOVE), _room('slider', -SLIDER_MOVE, SLIDER_RANGE),
+             _joint_progress('slider', -SLIDER_MOVE)),
         Task('turn_on_led', 'led', 'press the button to turn on the led', 'turn_off_led',
              _toggled('led', 1), _state_is('led', 0)),
         Task('turn_off_led', 'led', 'press the button to turn off the led', 'turn_on_led',
              _toggled('led', 0), _state_is('led', 1)),
         Task('turn_on_lightbulb', 'lightbulb', 'move the switch to turn on the light bulb',
-             'turn_off_lightbulb', _toggled('lightbulb', 1), _state_is('lightbulb', 0)),
+             'turn_off_lightbulb', _toggled('lightbulb', 1), _state_is('lightbulb', 0), _switch_progress(1)),
         Task('turn_off_lightbulb', 'lightbulb', 'move the switch to turn off the light bulb',
-             'turn_on_lightbulb', _toggled('lightbulb', 0), _state_is('lightbulb', 1)),
+             'turn_on_lightbulb', _toggled('lightbulb', 0), _state_is('lightbulb', 1), _switch_progress(0)),
         Task('place_in_slider', 'place', 'put the grasped block into the sliding cabinet', None,
              _placed('slider'), _any_held),
         Task('place_in_drawer', 'place', 'put the grasped block into the drawer', None,
@@ -225,16 +280,16 @@ def _build() -> dict:
             tasks.append(Task(f'rotate_{block}_block_{side}', 'rotate',
                               f'rotate the {block} block to the {side}',
                               f'rotate_{block}_block_{other}', _rotated(block, sign),
-                              _free_on(block, 'table')))
+                              _free_on(block, 'table'), _rotate_progress(block, sign)))
             tasks.append(Task(f'push_{block}_block_{side}', 'push',
                               f'push the {block} block to the {side}',
                               f'push_{block}_block_{other}', _pushed(block, sign),
-                              _free_on(block, 'table')))
+                              _free_on(block, 'table'), _push_progress(block, sign)))
         for surface, where in (('table', 'table'), ('slider', 'sliding cabinet'),
                                ('drawer', 'drawer')):
             tasks.append(Task(f'lift_{block}_block_{surface}', 'lift',
                               f'lift the {block} block from the {where}', None,
-                              _lifted(block, surface), _free_on(block, surface)))
+                              _lifted(block, surface), _free_on(block, surface), _lift_progress(block)))
     return {t.name: t for t in tasks}
 
 

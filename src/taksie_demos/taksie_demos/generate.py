@@ -1,7 +1,7 @@
 """`ros2 run taksie_demos generate`: scripted demonstrations of every task, recorded as bags.
 
     ros2 run taksie_demos generate --out bags/sim --per-task 10 [--tasks open_drawer ...]
-        [--workers 2] [--seed 0] [--storage sqlite3|mcap] [--size 96]
+        [--workers 2] [--seed 0] [--storage sqlite3|mcap] [--size 96] [--style human|steady]
 
 Each worker process runs a whole graph on its own ROS domain: the sim bridge (fast mode), the
 teleop node, the recorder and the scripted operator, talking over Fast DDS as on a real session.
@@ -23,6 +23,7 @@ import numpy as np
 
 from taksie_common import tasks
 
+from .operator import STYLES
 from .operator_node import CONTROL_RATE, episode_seed
 
 DOMAIN_BASE = 60  # ROS_DOMAIN_ID of worker 0; each worker gets its own domain
@@ -34,7 +35,7 @@ def jobs_for(task_names: list, per_task: int, base_seed: int) -> list:
             for i in range(per_task) for t in task_names]
 
 
-def run_worker(jobs: list, out: Path, storage: str, size: int, results: Path) -> None:
+def run_worker(jobs: list, out: Path, storage: str, size: int, style: str, results: Path) -> None:
     """Inside a worker process: the graph, then each job in turn (results as JSON lines)."""
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
@@ -65,7 +66,7 @@ def run_worker(jobs: list, out: Path, storage: str, size: int, results: Path) ->
         for job in jobs:
             wall = time.monotonic()
             try:
-                record = run_episode(driver, job['task'], job['seed'])
+                record = run_episode(driver, job['task'], job['seed'], style)
             except (TimeoutError, RuntimeError) as err:
                 record = {'task': job['task'], 'seed': job['seed'], 'success': False, 'reason': str(err)}
             record.update(index=job['index'], wall_s=round(time.monotonic() - wall, 2), storage=storage)
@@ -112,12 +113,15 @@ def main(argv=None) -> None:
     parser.add_argument('--seed', type=int, default=0)
     parser.add_argument('--storage', choices=('sqlite3', 'mcap'), default='sqlite3')
     parser.add_argument('--size', type=int, default=96, help='camera width and height (px)')
+    parser.add_argument('--style', choices=STYLES, default='human',
+                        help="the scripted operator: 'human' (varied pace, pauses, tremor, detours) or "
+                             "'steady' (the same scenes and plans at one pace, none of that)")
     parser.add_argument('--worker-jobs', type=Path, help=argparse.SUPPRESS)
     parser.add_argument('--worker-results', type=Path, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.worker_jobs:
         run_worker(json.loads(args.worker_jobs.read_text()), args.out, args.storage, args.size,
-                   args.worker_results)
+                   args.style, args.worker_results)
         return
     for name in args.tasks:
         tasks.get(name)
@@ -139,7 +143,7 @@ def main(argv=None) -> None:
                    ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
         procs.append(subprocess.Popen(
             [sys.executable, '-m', 'taksie_demos.generate', '--out', str(args.out),
-             '--storage', args.storage, '--size', str(args.size),
+             '--storage', args.storage, '--size', str(args.size), '--style', args.style,
              '--worker-jobs', str(work / f'jobs{w}.json'),
              '--worker-results', str(work / f'results{w}.jsonl')], env=env))
     codes = [p.wait() for p in procs]
@@ -148,7 +152,7 @@ def main(argv=None) -> None:
     wall = time.monotonic() - start
     kept = sorted((r for r in records if r['success']), key=lambda r: (r['task'], r['index']))
     discarded = [r for r in records if not r['success']]
-    manifest = {'seed': args.seed, 'per_task': args.per_task, 'storage': args.storage,
+    manifest = {'seed': args.seed, 'per_task': args.per_task, 'style': args.style, 'storage': args.storage,
                 'camera_size': args.size, 'wall_seconds': round(wall, 1), 'workers': args.workers,
                 'demos': kept, 'discarded': discarded}
     (args.out / 'manifest.json').write_text(json.dumps(manifest, indent=1) + '\n')

@@ -41,6 +41,9 @@ MAX_STEPS = 450  # control steps after which the operator gives up (30 s)
 STALL_TIME = 0.4  # s without progress near a target in contact: it is as far as it goes
 MAX_PAUSES = 3
 PRELUDE_TASKS = ('place_in_slider', 'place_in_drawer')  # start with a block in the hand
+# 'human': the variety above; 'steady': the same scene and plan at pace 1, no modulation, pauses,
+# tremor or detours (a clean demonstrator, as scripted data sets are)
+STYLES = ('human', 'steady')
 
 
 @dataclass(frozen=True)
@@ -65,9 +68,13 @@ class Style:
     reaction: float  # s: longest extra wait at a gripper action
 
     @classmethod
-    def sample(cls, rng: np.random.Generator) -> 'Style':
+    def sample(cls, rng: np.random.Generator, kind: str = 'human') -> 'Style':
+        """A style of ``kind`` (:data:`STYLES`); both draw the same numbers from ``rng``, so the
+        scene drawn after it is the same whichever kind it is."""
+        if kind not in STYLES:
+            raise ValueError(f'operator style {kind!r} is not one of {STYLES}')
         u = lambda lo, hi: float(rng.uniform(lo, hi))  # noqa: E731
-        return cls(speed=float(math.exp(rng.uniform(math.log(0.5), math.log(2.0)))),
+        style = cls(speed=float(math.exp(rng.uniform(math.log(0.5), math.log(2.0)))),
                    gain=u(4.0, 6.0), accel=u(0.9, 1.6), turn=u(0.7, 1.3),
                    wobble=u(0.08, 0.35), wobble_hz=(u(0.1, 0.35), u(0.4, 0.9)),
                    wobble_phase=(u(0, 2 * math.pi), u(0, 2 * math.pi)),
@@ -78,6 +85,10 @@ class Style:
                                       for _ in range(3)),
                    overshoot=u(0.0, 0.6), overshoot_size=(0.006, u(0.01, 0.025)),
                    reaction=u(0.0, 0.25))
+        if kind == 'steady':
+            style = replace(style, speed=1.0, gain=5.0, accel=1.25, turn=1.0, wobble=0.0, pause_rate=0.0,
+                            let_go=0.0, jitter=0.0, overshoot=0.0, reaction=0.0)
+        return style
 
     def pace(self, t: float) -> float:
         """The speed factor at `t` s into the demonstration: base pace, smoothly modulated."""

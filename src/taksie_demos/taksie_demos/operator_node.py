@@ -29,7 +29,7 @@ from taksie_common import convert, tasks
 from taksie_common.qos import profile
 from taksie_common.scene_state import SceneState
 
-from .operator import Operator, Style, arrange
+from .operator import STYLES, Operator, Style, arrange
 from .teleop import TELEOP_ENABLE, TELEOP_GRIPPER, TELEOP_TWIST
 
 CONTROL_RATE = 15.0  # Hz: the operator's hand updates the device this often
@@ -132,17 +132,18 @@ def start_scene(driver: Driver, task: str, seed: int, rng: np.random.Generator |
     return start
 
 
-def run_episode(driver: Driver, task: str, seed: int) -> dict:
-    """One demonstration of `task` from the scene of `seed`; returns its record."""
+def run_episode(driver: Driver, task: str, seed: int, style_kind: str = 'human') -> dict:
+    """One demonstration of `task` from the scene of `seed` by an operator of `style_kind`
+    (:data:`taksie_demos.operator.STYLES`); returns its record."""
     cl = driver.client
     rng = np.random.default_rng(seed)
-    style = Style.sample(rng)
+    style = Style.sample(rng, style_kind)
     start = start_scene(driver, task, seed, rng)
     if start is None:
         return {'task': task, 'seed': seed, 'success': False, 'reason': 'cannot arrange the scene'}
     instruction = tasks.get(task).instruction
     metadata = {'task': task, 'seed': int(seed), 'instruction': instruction,
-                'operator_speed': round(style.speed, 3), 'source': 'scripted'}
+                'operator_speed': round(style.speed, 3), 'operator_style': style_kind, 'source': 'scripted'}
     cl.pub_instruction.publish(String(data=instruction))
     cl.pub_metadata.publish(String(data=json.dumps(metadata)))
     operator = Operator(task, start, rng, style)
@@ -189,13 +190,16 @@ def main(args=None) -> None:
     client = DemoClient()
     client.declare_parameter('task', 'open_drawer')
     client.declare_parameter('seed', 0)
+    client.declare_parameter('style', 'human')
     executor = SingleThreadedExecutor()
     executor.add_node(client)
     code = 1
     try:
-        task = client.get_parameter('task').value
+        task, style = client.get_parameter('task').value, client.get_parameter('style').value
         tasks.get(task)
-        record = run_episode(Driver(executor, client), task, client.get_parameter('seed').value)
+        if style not in STYLES:
+            raise RuntimeError(f"parameter 'style': {style!r} is not one of {STYLES}")
+        record = run_episode(Driver(executor, client), task, client.get_parameter('seed').value, style)
         print(json.dumps(record))
         code = 0 if record['success'] else 1
     except (tasks.UnknownTaskError, TimeoutError, RuntimeError) as err:

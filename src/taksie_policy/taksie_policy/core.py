@@ -17,7 +17,12 @@ import torch
 from taksie_common import geometry
 from taksie_learning.images import resize_frames
 
+from .data import robot_state
 from .model import DiffusionPolicy, images_to_input, inference_scheduler
+
+# m: a measured width above this is an open gripper; the fingers open to 0.08 and close on a
+# 0.045 m block, so a block in the hand reads closed
+OPEN_STATE_WIDTH = 0.06
 
 
 class ChunkBuffer:
@@ -34,8 +39,12 @@ class ChunkBuffer:
         self._chunks: deque = deque(maxlen=chunk)  # (first step, (C, 7) actions)
         self._gripper = 1.0  # open until told otherwise
 
-    def clear(self) -> None:
+    def clear(self, gripper: float | None = None) -> None:
+        """Forget the predictions; ``gripper`` (+1 open, -1 closed) restarts the hysteresis from
+        the gripper's actual state (a new rollout, or a block already in the hand)."""
         self._chunks.clear()
+        if gripper is not None:
+            self._gripper = 1.0 if gripper >= 0 else -1.0
 
     def add(self, step: int, actions: np.ndarray) -> None:
         actions = np.asarray(actions, np.float64)
@@ -130,9 +139,10 @@ class PolicyRunner:
         self.generator = torch.Generator().manual_seed(seed)
         self.step = 0
 
-    def reset(self) -> None:
-        """Forget buffered predictions (a new goal, or after a hold)."""
-        self.buffer.clear()
+    def reset(self, gripper: float | None = None) -> None:
+        """Forget buffered predictions (a new goal, or after a hold); ``gripper`` (+1 open, -1
+        closed) is the gripper's state now, where the next rollout starts from it."""
+        self.buffer.clear(gripper)
 
     def prepare(self, image: np.ndarray) -> torch.Tensor:
         s = self.model.config.image_size
@@ -151,3 +161,57 @@ class PolicyRunner:
         action = self.buffer.action(self.step)
         self.step += 1
         return action
+
+
+def gripper_state(width: float) -> float:
+    """+1 (open) or -1 (closed) from a measured gripper width (m)."""
+    return 1.0 if width > OPEN_STATE_WIDTH else -1.0
+
+
+@dataclass(frozen=True)
+class Command:
+    """One control step's output: the pose target, the gripper command, and whether the safety
+    filter changed the action."""
+
+    position: np.ndarray
+    orientation: np.ndarray
+    gripper: float
+    clamped: bool
+
+
+class PolicyStep:
+    """The policy's control step, ROS-free, the same for the node and for `sim_check`.
+
+    ``step(frame, pos, quat, ...)`` runs the model on the observation, averages the chunks and
+    passes the action through the safety filter. With ``chain`` (pose targets) the target moves the
+    previous one by the action, its lead over the measured pose capped, as Servo integrates
+    twists; without (twists), it moves the measured pose. :meth:`hold` forgets the buffered chunks
+    and the target chain, as after a hold or at the start of a rollout. Raises
+    :class:`UnsafeAction`: the caller holds the arm.
+    """
+
+    def __init__(self, runner: PolicyRunner, safety: SafetyConfig = SafetyConfig(), *, chain: bool = True) -> None:
+        self.runner = runner
+        self.safety = safety
+        self.chain = chain
+        self.reference = None
+
+    @property
+    def uses_state(self) -> bool:
+        return bool(self.runner.model.config.state_dim)
+
+    def hold(self, width: float | None = None) -> None:
+        """Start over: no buffered chunks, no previous target; ``width`` (m), the gripper's
+        measured width, sets the gripper state the averaging starts from."""
+        self.runner.reset(None if width is None else gripper_state(width))
+        self.reference = None
+
+    def step(self, frame: np.ndarray, pos: np.ndarray, quat: np.ndarray, *, goal: np.ndarray | None = None,
+             text: np.ndarray | None = None, arm_q: np.ndarray | None = None,
+             width: float | None = None) -> Command:
+        state = robot_state(arm_q, width) if self.uses_state else None
+        action = self.runner.act(frame, goal, text, state)
+        target, tquat, grip, clamped = safe_target(action, pos, quat, self.safety, self.reference)
+        if self.chain:
+            self.reference = (target, tquat)
+        return Command(target, tquat, grip, clamped)

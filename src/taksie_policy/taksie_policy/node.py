@@ -33,8 +33,7 @@ from taksie_common import convert, fr3, geometry
 from taksie_common.qos import profile
 from taksie_common.ros import float_param, int_param, spin, text_param
 
-from .core import PolicyRunner, SafetyConfig, UnsafeAction, safe_target
-from .data import robot_state
+from .core import PolicyRunner, PolicyStep, SafetyConfig, UnsafeAction
 from .model import load_policy
 
 _SAFE = SafetyConfig()
@@ -76,6 +75,7 @@ class PolicyNode(Node):
             self.text = CLIPText(p['text_encoder']) if p['text_encoder'] else MiniLMText()
         self.mode, self.rate, self.timeout, self.frame_id = (p['command_mode'], p['control_rate'],
                                                              p['input_timeout'], p['frame_id'])
+        self.policy = PolicyStep(self.runner, self.safety, chain=self.mode == 'pose')
         self.frame = self.goal = self.instruction = self.instruction_embedding = self.pose = None
         self.arm_q = self.width = None
         self.uses_state = bool(self.runner.model.config.state_dim)
@@ -85,7 +85,6 @@ class PolicyNode(Node):
         self.estop = False
         self.streaming = False
         self.gripper = None  # last gripper command sent (+1 / -1)
-        self.reference = None  # the last pose target while streaming: the next action moves it
         self.hold_reason = 'starting'
         self.stats = {'commands': 0, 'holds': 0, 'clamped': 0, 'refused': 0}
         if self.mode == 'pose':
@@ -205,8 +204,7 @@ class PolicyNode(Node):
         if reason != self.hold_reason:
             self.get_logger().info(f'holding: {reason}')
             self.hold_reason = reason
-        self.runner.reset()
-        self.reference = None
+        self.policy.hold(self.width)
         if not self.streaming:
             return
         self.streaming = False
@@ -226,9 +224,7 @@ class PolicyNode(Node):
         text = self.instruction_embedding if self.language else None
         pos, quat = self.pose
         try:
-            state = robot_state(self.arm_q, self.width) if self.uses_state else None
-            action = self.runner.act(self.frame, goal, text, state)
-            target, tquat, grip, clamped = safe_target(action, pos, quat, self.safety, self.reference)
+            cmd = self.policy.step(self.frame, pos, quat, goal=goal, text=text, arm_q=self.arm_q, width=self.width)
         except UnsafeAction as err:
             self.stats['refused'] += 1
             self.get_logger().error(f'unsafe model output refused: {err}', throttle_duration_sec=1.0)
@@ -237,18 +233,17 @@ class PolicyNode(Node):
         if self.hold_reason is not None:
             self.get_logger().info(f'streaming ({self.hold_reason} cleared)')
             self.hold_reason = None
-        self.stats['clamped'] += clamped
+        self.stats['clamped'] += cmd.clamped
         stamp = self.now()
         if self.mode == 'pose':
-            self.reference = (target, tquat)
-            self.pub_cmd.publish(convert.pose_stamped(target, tquat, stamp, self.frame_id))
+            self.pub_cmd.publish(convert.pose_stamped(cmd.position, cmd.orientation, stamp, self.frame_id))
         else:
-            drot = geometry.rotation_between(quat, tquat)
-            self.pub_cmd.publish(convert.twist_stamped((target - pos) * self.rate, drot * self.rate, stamp,
+            drot = geometry.rotation_between(quat, cmd.orientation)
+            self.pub_cmd.publish(convert.twist_stamped((cmd.position - pos) * self.rate, drot * self.rate, stamp,
                                                        self.frame_id))
-        if grip != self.gripper:
-            self.pub_gripper.publish(Float64(data=fr3.GRIPPER_MAX_WIDTH if grip > 0 else 0.0))
-            self.gripper = grip
+        if cmd.gripper != self.gripper:
+            self.pub_gripper.publish(Float64(data=fr3.GRIPPER_MAX_WIDTH if cmd.gripper > 0 else 0.0))
+            self.gripper = cmd.gripper
         self.streaming = True
         self.stats['commands'] += 1
 

@@ -1,0 +1,29 @@
+"""Report helpers the evaluations share, ROS-free: rate intervals and markdown tables."""
+from __future__ import annotations
+
+import numpy as np
+
+Z95 = 1.96
+
+
+def wilson(k: int, n: int) -> tuple[float, float]:
+    """95 % Wilson score interval of k successes in n."""
+    if n == 0:
+        return (0.0, 1.0)
+    p = k / n
+    centre = (p + Z95 * Z95 / (2 * n)) / (1 + Z95 * Z95 / n)
+    half = Z95 * np.sqrt(p * (1 - p) / n + Z95 * Z95 / (4 * n * n)) / (1 + Z95 * Z95 / n)
+    return (max(0.0, centre - half), min(1.0, centre + half))
+
+
+def rate_cell(k: int, n: int) -> str:
+    """'k / n (p %, 95 % CI lo-hi %)'."""
+    lo, hi = wilson(k, n)
+    return f'{k} / {n} ({100 * k / max(n, 1):.1f} %, {100 * lo:.1f}-{100 * hi:.1f} %)'
+
+
+def table(headers: list, rows: list) -> str:
+    """A markdown table of ``rows`` (lists of cells, str() applied) under ``headers``."""
+    lines = ['| ' + ' | '.join(headers) + ' |', '|' + '---|' * len(headers)]
+    lines += ['| ' + ' | '.join(str(c) for c in row) + ' |' for row in rows]
+    return '\n'.join(lines) + '\n'

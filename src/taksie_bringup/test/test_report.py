@@ -1,0 +1,16 @@
+"""The shared report helpers: Wilson intervals and markdown tables."""
+import pytest
+
+from taksie_bringup.report import rate_cell, table, wilson
+
+
+def test_wilson_interval():
+    lo, hi = wilson(8, 10)
+    assert lo == pytest.approx(0.490, abs=1e-3) and hi == pytest.approx(0.943, abs=1e-3)
+    assert wilson(0, 5)[0] == 0.0 and wilson(5, 5)[1] == 1.0 and wilson(0, 0) == (0.0, 1.0)
+
+
+def test_rate_cell_and_table():
+    assert rate_cell(8, 10) == '8 / 10 (80.0 %, 49.0-94.3 %)'
+    text = table(['a', 'b'], [[1, 'x'], [2, 'y']])
+    assert text.splitlines() == ['| a | b |', '|---|---|', '| 1 | x |', '| 2 | y |']
