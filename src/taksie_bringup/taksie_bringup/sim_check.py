@@ -36,7 +36,7 @@ from taksie_common import tasks
 from taksie_demos.operator import PRELUDE_TASKS, Operator, Style, arrange
 from taksie_evaluator.core import EvaluatorConfig, ProgressEvaluator
 from taksie_learning import episodes, representation, subgoals
-from taksie_policy.core import PolicyRunner, PolicyStep, SafetyConfig, UnsafeAction, gripper_state, safe_target
+from taksie_policy.core import EXECUTIONS, PolicyRunner, PolicyStep, SafetyConfig, UnsafeAction, gripper_state, safe_target
 from taksie_policy.model import load_policy
 from taksie_sim_bridge.core import POSE_CONTROLS, Bridge, BridgeConfig, Mode
 from taksie_sim_bridge.impedance import ImpedanceGains
@@ -202,7 +202,8 @@ def _init_worker(args) -> None:
     safety = SafetyConfig(max_step=args.max_step)
     policy = None
     if args.goals != 'replay':
-        policy = PolicyStep(PolicyRunner(load_policy(args.policy)), safety, chain=args.integrate)
+        runner = PolicyRunner(load_policy(args.policy), execution=args.execution, samples=args.samples)
+        policy = PolicyStep(runner, safety, chain=args.integrate)
     bridge = Bridge(BridgeConfig(camera=CameraSpec(width=args.camera, height=args.camera),
                                  pose_control=args.pose_control, gains=ImpedanceGains(stiffness=args.stiffness)))
     evaluator = (ProgressEvaluator(encoder, EvaluatorConfig(lam=args.lam, control_rate=CONTROL_RATE))
@@ -247,6 +248,9 @@ def main(argv=None) -> int:
     ap.add_argument('--workers', type=int, default=1, help='processes, one core each')
     ap.add_argument('--max-step', type=float, default=SafetyConfig.max_step,
                     help='translation cap per control step (m), as the policy node\'s max_step')
+    ap.add_argument('--execution', choices=EXECUTIONS, default='average',
+                    help='average the buffered chunks (the node), the latest chunk only, or whole chunks open-loop')
+    ap.add_argument('--samples', type=int, default=1, help='chunks sampled and averaged per prediction')
     ap.add_argument('--measured', dest='integrate', action='store_false',
                     help='apply each action to the measured pose, not to the previous target')
     ap.add_argument('--pose-control', choices=POSE_CONTROLS, default=BridgeConfig.pose_control,

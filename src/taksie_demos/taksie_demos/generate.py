@@ -1,7 +1,7 @@
 """`ros2 run taksie_demos generate`: scripted demonstrations of every task, recorded as bags.
 
     ros2 run taksie_demos generate --out bags/sim --per-task 10 [--tasks open_drawer ...]
-        [--workers 2] [--seed 0] [--storage sqlite3|mcap] [--size 96] [--style human|steady]
+        [--workers 2] [--seed 0] [--storage sqlite3|mcap] [--size 96] [--style human|steady] [--dart 0.02]
 
 Each worker process runs a whole graph on its own ROS domain: the sim bridge (fast mode), the
 teleop node, the recorder and the scripted operator, talking over Fast DDS as on a real session.
@@ -35,7 +35,7 @@ def jobs_for(task_names: list, per_task: int, base_seed: int) -> list:
             for i in range(per_task) for t in task_names]
 
 
-def run_worker(jobs: list, out: Path, storage: str, size: int, style: str, results: Path) -> None:
+def run_worker(jobs: list, out: Path, storage: str, size: int, style: str, dart: float, results: Path) -> None:
     """Inside a worker process: the graph, then each job in turn (results as JSON lines)."""
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
@@ -51,7 +51,7 @@ def run_worker(jobs: list, out: Path, storage: str, size: int, style: str, resul
     sim_time = Parameter('use_sim_time', value=True)
     bridge = SimBridgeNode(parameter_overrides=[
         Parameter('real_time_factor', value=0.0), Parameter('camera_width', value=size),
-        Parameter('camera_height', value=size)])
+        Parameter('camera_height', value=size), Parameter('twist_noise', value=dart)])
     # The scripted operator's "device" speaks m/s and rad/s, as a VR controller does.
     teleop = TeleopNode(parameter_overrides=[sim_time] + [
         Parameter(k, value=v) for k, v in VR_DEVICE.items()])
@@ -116,17 +116,22 @@ def main(argv=None) -> None:
     parser.add_argument('--style', choices=STYLES, default='human',
                         help="the scripted operator: 'human' (varied pace, pauses, tremor, detours) or "
                              "'steady' (the same scenes and plans at one pace, none of that)")
+    parser.add_argument('--dart', type=float, default=0.0, metavar='M_PER_S',
+                        help='DART: std of a smooth velocity the sim adds to the executed twists (the bridge\'s '
+                             'twist_noise); the recorded commands, the labels, stay the operator\'s')
     parser.add_argument('--worker-jobs', type=Path, help=argparse.SUPPRESS)
     parser.add_argument('--worker-results', type=Path, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.worker_jobs:
         run_worker(json.loads(args.worker_jobs.read_text()), args.out, args.storage, args.size,
-                   args.style, args.worker_results)
+                   args.style, args.dart, args.worker_results)
         return
     for name in args.tasks:
         tasks.get(name)
     if args.per_task < 1 or args.workers < 1:
         parser.error('--per-task and --workers must be at least 1')
+    if not 0.0 <= args.dart <= 0.1:
+        parser.error('--dart must lie in [0, 0.1] m/s')
     args.out.mkdir(parents=True, exist_ok=True)
     all_jobs = jobs_for(args.tasks, args.per_task, args.seed)
     work = args.out / '.work'
@@ -143,7 +148,7 @@ def main(argv=None) -> None:
                    ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
         procs.append(subprocess.Popen(
             [sys.executable, '-m', 'taksie_demos.generate', '--out', str(args.out),
-             '--storage', args.storage, '--size', str(args.size), '--style', args.style,
+             '--storage', args.storage, '--size', str(args.size), '--style', args.style, '--dart', str(args.dart),
              '--worker-jobs', str(work / f'jobs{w}.json'),
              '--worker-results', str(work / f'results{w}.jsonl')], env=env))
     codes = [p.wait() for p in procs]
@@ -152,7 +157,7 @@ def main(argv=None) -> None:
     wall = time.monotonic() - start
     kept = sorted((r for r in records if r['success']), key=lambda r: (r['task'], r['index']))
     discarded = [r for r in records if not r['success']]
-    manifest = {'seed': args.seed, 'per_task': args.per_task, 'style': args.style, 'storage': args.storage,
+    manifest = {'seed': args.seed, 'per_task': args.per_task, 'style': args.style, 'dart': args.dart, 'storage': args.storage,
                 'camera_size': args.size, 'wall_seconds': round(wall, 1), 'workers': args.workers,
                 'demos': kept, 'discarded': discarded}
     (args.out / 'manifest.json').write_text(json.dumps(manifest, indent=1) + '\n')

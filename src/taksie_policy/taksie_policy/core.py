@@ -129,35 +129,66 @@ def safe_target(action: np.ndarray, pos: np.ndarray, quat: np.ndarray, cfg: Safe
     return boxed, q, (1.0 if action[6] >= 0 else -1.0), clamped
 
 
-class PolicyRunner:
-    """The model with its chunk buffer: ``act(frame, goal_or_text)`` once per control step."""
+EXECUTIONS = ('average', 'latest', 'open_loop')
 
-    def __init__(self, model: DiffusionPolicy, *, seed: int = 0) -> None:
+
+class PolicyRunner:
+    """The model with its chunk buffer: ``act(frame, goal_or_text)`` once per control step.
+
+    ``execution``: ``average`` (default) predicts a chunk every step and executes the mean of every
+    buffered prediction for the step; ``latest`` executes the newest chunk's first action;
+    ``open_loop`` predicts a chunk and executes all of it before predicting again (Diffusion
+    Policy's receding horizon). ``samples`` chunks are drawn per prediction and averaged.
+    """
+
+    def __init__(self, model: DiffusionPolicy, *, seed: int = 0, execution: str = 'average',
+                 samples: int = 1) -> None:
+        if execution not in EXECUTIONS:
+            raise ValueError(f'execution: {execution!r} is not one of {EXECUTIONS}')
+        if samples < 1:
+            raise ValueError(f'samples: must be at least 1, got {samples}')
         self.model = model.eval()
         self.scheduler = inference_scheduler(model.config)
-        self.buffer = ChunkBuffer(model.config.chunk)
+        self.execution, self.samples = execution, samples
+        self.buffer = ChunkBuffer(model.config.chunk if execution == 'average' else 1)
         self.generator = torch.Generator().manual_seed(seed)
         self.step = 0
+        self._plan: list = []  # open_loop: the actions still to execute
 
     def reset(self, gripper: float | None = None) -> None:
         """Forget buffered predictions (a new goal, or after a hold); ``gripper`` (+1 open, -1
         closed) is the gripper's state now, where the next rollout starts from it."""
         self.buffer.clear(gripper)
+        self._plan = []
 
     def prepare(self, image: np.ndarray) -> torch.Tensor:
         s = self.model.config.image_size
         return images_to_input(resize_frames(np.asarray(image)[None], s))
 
-    def act(self, frame: np.ndarray, goal: np.ndarray | None = None, text: np.ndarray | None = None,
-            state: np.ndarray | None = None) -> np.ndarray:
-        """The action ``(7,)`` for this step; advances the step counter. ``state`` is the robot
-        state (:func:`taksie_policy.data.robot_state`) for models with a state input."""
+    def predict(self, frame: np.ndarray, goal: np.ndarray | None = None, text: np.ndarray | None = None,
+                state: np.ndarray | None = None) -> np.ndarray:
+        """A chunk ``(C, 7)``: the mean of ``samples`` sampled chunks."""
+        n = self.samples
         with torch.no_grad():
             obs = self.model.encode(self.prepare(frame), None if goal is None else self.prepare(goal),
                                     None if text is None else torch.as_tensor(text, dtype=torch.float32)[None],
                                     None if state is None else torch.as_tensor(state, dtype=torch.float32)[None])
-            chunk = self.model.act(obs, generator=self.generator, scheduler=self.scheduler)[0].numpy()
-        self.buffer.add(self.step, chunk)
+            chunks = self.model.act(obs.expand(n, -1), generator=self.generator, scheduler=self.scheduler)
+        return chunks.mean(0).numpy()
+
+    def act(self, frame: np.ndarray, goal: np.ndarray | None = None, text: np.ndarray | None = None,
+            state: np.ndarray | None = None) -> np.ndarray:
+        """The action ``(7,)`` for this step; advances the step counter. ``state`` is the robot
+        state (:func:`taksie_policy.data.robot_state`) for models with a state input."""
+        if self.execution == 'open_loop':
+            if not self._plan:
+                self._plan = list(self.predict(frame, goal, text, state))
+            actions = self._plan.pop(0)[None]
+        elif self.execution == 'latest':
+            actions = self.predict(frame, goal, text, state)[:1]
+        else:
+            actions = self.predict(frame, goal, text, state)
+        self.buffer.add(self.step, actions)
         action = self.buffer.action(self.step)
         self.step += 1
         return action

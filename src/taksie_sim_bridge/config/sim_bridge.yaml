@@ -28,3 +28,5 @@ sim_bridge:
     stiffness: 600.0  # Cartesian impedance: translational stiffness (N/m)
     rot_stiffness: 50.0  # Cartesian impedance: rotational stiffness (Nm/rad)
     twist_timeout: 0.1  # a twist older than this halts the arm (s)
+    twist_noise: 0.0  # sim only (DART): std of a smooth velocity added to executed twists (m/s)
+    twist_noise_tau: 0.3  # sim only: correlation time of that velocity (s)

@@ -9,6 +9,9 @@ or joint targets for `World` every physics tick:
   `twist_timeout` by stamp or by arrival; tracked by IK and joint position motors, as Servo
   feeds a joint position controller;
 - gripper width (0 .. 0.08 m) and stop.
+Sim only, for demonstrations that teach recovery (DART): `twist_noise` adds a smooth random
+velocity (an Ornstein-Uhlenbeck process, `twist_noise_tau`) to moving twists as they are executed;
+what was commanded, and so what a recording labels, stays the operator's clean twist.
 The commanded TCP pose moves at most `max_linear_speed` / `max_angular_speed`; joint targets are
 clamped to the FR3 ranges and limited in velocity and acceleration. A violation (joint limit,
 joint velocity, self-collision, Cartesian velocity, contact force, a target jump) is a reflex:
@@ -17,6 +20,7 @@ force is judged low-pass filtered (`contact_filter`), as libfranka judges its es
 """
 
 import math
+import zlib
 from dataclasses import dataclass, field
 from enum import Enum
 
@@ -58,6 +62,8 @@ class BridgeConfig:
     max_contact_force: float = 60.0  # N of net external force before a cartesian_reflex
     contact_filter: float = 0.02  # s, time constant of the low-pass the contact force is judged on
     pose_control: str = 'impedance'  # or 'position': how pose targets are tracked
+    twist_noise: float = 0.0  # m/s std of the velocity added to executed twists (sim-only DART)
+    twist_noise_tau: float = 0.3  # s, correlation time of that noise
     gains: impedance.ImpedanceGains = field(default_factory=impedance.ImpedanceGains)
     camera: CameraSpec = field(default_factory=CameraSpec)
 
@@ -66,11 +72,13 @@ class BridgeConfig:
                   ('max_angular_speed', 0.0, fr3.CARTESIAN_ROT_SPEED_HARD),
                   ('pose_clip', 0.0, 1.0), ('max_target_jump', 0.0, MAX_REACH),
                   ('twist_timeout', 0.0, 10.0), ('max_contact_force', 0.0, 1000.0),
-                  ('contact_filter', 0.0, 1.0))
+                  ('contact_filter', 0.0, 1.0), ('twist_noise_tau', 0.0, 10.0))
         for name, lo, hi in checks:
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and lo < value <= hi):
                 raise ValueError(f'{name} = {value!r} must lie in ({lo}, {hi}]')
+        if not (isinstance(self.twist_noise, (int, float)) and 0.0 <= self.twist_noise <= 0.1):
+            raise ValueError(f'twist_noise = {self.twist_noise!r} must lie in [0, 0.1] m/s')
         if self.pose_control not in POSE_CONTROLS:
             raise ValueError(f'pose_control = {self.pose_control!r} must be one of {list(POSE_CONTROLS)}')
         ratio = self.physics_rate / self.control_rate if self.control_rate > 0 else 0.0
@@ -133,6 +141,9 @@ class Bridge:
         self.world.command_gripper(self._gripper_target)
         self._task = None
         self._task_start = None
+        # The executed-twist noise of an episode follows from its scene, whichever worker runs it.
+        key = zlib.crc32(state.to_json().encode()) if state is not None else (seed or 0)
+        self._noise, self._noise_rng = np.zeros(3), np.random.default_rng([key, 7])
         return self.world.state()
 
     def _hold_here(self) -> None:
@@ -260,12 +271,21 @@ class Bridge:
         if control and self.mode is not Mode.REFLEX:
             self._check_safety()
 
+    def _twist_noise(self, dt: float) -> np.ndarray:
+        """The next value of the executed-twist noise (m/s): stationary std `twist_noise`."""
+        tau, sigma = self.config.twist_noise_tau, self.config.twist_noise
+        a = math.exp(-dt / tau)
+        self._noise = a * self._noise + sigma * math.sqrt(1 - a * a) * self._noise_rng.standard_normal(3)
+        return self._noise
+
     def _generate(self, dt: float) -> None:
         cfg, w = self.config, self.world
         pos, quat = w.tcp_pose()
         prev_pos, prev_quat = self._cmd_pos, self._cmd_quat
         if self.twist_active:
             lin, ang = self._twist
+            if cfg.twist_noise > 0 and np.linalg.norm(lin) > 1e-4:
+                lin = lin + self._twist_noise(dt)
             self._cmd_pos = self._cmd_pos + lin * dt
             self._cmd_quat = geometry.normalize(geometry.mul(geometry.from_rotvec(ang * dt),
                                                              self._cmd_quat))

@@ -72,6 +72,8 @@ PARAMETERS = {
     'stiffness': (600.0, _float(1.0, 5000.0, 'Cartesian impedance: translational stiffness (N/m)')),
     'rot_stiffness': (50.0, _float(1.0, 500.0, 'Cartesian impedance: rotational stiffness (Nm/rad)')),
     'twist_timeout': (c.TWIST_TIMEOUT, _float(0.01, 10.0, 'a twist older than this halts the arm (s)')),
+    'twist_noise': (0.0, _float(0.0, 0.1, 'sim only (DART): std of a smooth velocity added to executed twists (m/s)')),
+    'twist_noise_tau': (0.3, _float(0.01, 10.0, 'sim only: correlation time of that velocity (s)')),
 }
 
 
@@ -93,6 +95,7 @@ class SimBridgeNode(Node):
                                           max_contact_force=p['max_contact_force'],
                                           contact_filter=p['contact_filter'],
                                           pose_control=p['pose_control'],
+                                          twist_noise=p['twist_noise'], twist_noise_tau=p['twist_noise_tau'],
                                           gains=ImpedanceGains(stiffness=p['stiffness'],
                                                                rot_stiffness=p['rot_stiffness']),
                                           camera=camera),
