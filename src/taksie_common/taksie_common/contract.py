@@ -53,6 +53,10 @@ GRIPPER_JOINT_STATES = Stream('/franka_gripper/joint_states', 'sensor_msgs/msg/J
                               RELIABLE_10, 15.0)
 CAMERA_IMAGE = Stream('/camera/color/image_raw', 'sensor_msgs/msg/Image', SENSOR_DATA, 30.0)
 CAMERA_INFO = Stream('/camera/color/camera_info', 'sensor_msgs/msg/CameraInfo', SENSOR_DATA, 30.0)
+# The wrist camera: a RealSense D405 on the hand, its driver under its own namespace.
+WRIST_IMAGE = Stream('/wrist_camera/color/image_raw', 'sensor_msgs/msg/Image', SENSOR_DATA, 30.0)
+WRIST_INFO = Stream('/wrist_camera/color/camera_info', 'sensor_msgs/msg/CameraInfo', SENSOR_DATA,
+                    30.0)
 DIAGNOSTICS = Stream('/diagnostics', 'diagnostic_msgs/msg/DiagnosticArray', RELIABLE_10, 1.0)
 
 # What the robot's controllers accept.
@@ -88,12 +92,14 @@ SIM_TASK = Stream('/sim/task', 'std_msgs/msg/String', RELIABLE_10)
 SIM_TASK_SUCCESS = Stream('/sim/task_success', 'std_msgs/msg/String', LATCHED, 15.0)
 CLOCK = Stream('/clock', 'rosgraph_msgs/msg/Clock', QosSpec(Reliability.RELIABLE, 1))
 
-# What one demonstration bag holds: camera, robot state, the commands sent, language, metadata.
-RECORDED = (CAMERA_IMAGE, CAMERA_INFO, JOINT_STATES, CURRENT_POSE, GRIPPER_JOINT_STATES,
-            TARGET_POSE, SERVO_TWIST, GRIPPER_WIDTH, INSTRUCTION, EPISODE_METADATA)
+# What one demonstration bag holds: cameras, robot state, the commands sent, language, metadata.
+RECORDED = (CAMERA_IMAGE, CAMERA_INFO, WRIST_IMAGE, WRIST_INFO, JOINT_STATES, CURRENT_POSE,
+            GRIPPER_JOINT_STATES, TARGET_POSE, SERVO_TWIST, GRIPPER_WIDTH, INSTRUCTION,
+            EPISODE_METADATA)
 
 ROBOT_PUBLISHES = (FRANKA_JOINT_STATES, JOINT_STATES, CURRENT_POSE, DESIRED_EE_TWIST,
-                   GRIPPER_JOINT_STATES, CAMERA_IMAGE, CAMERA_INFO, DIAGNOSTICS)
+                   GRIPPER_JOINT_STATES, CAMERA_IMAGE, CAMERA_INFO, WRIST_IMAGE, WRIST_INFO,
+                   DIAGNOSTICS)
 ROBOT_SUBSCRIBES = (TARGET_POSE, SERVO_TWIST, GRIPPER_WIDTH)
 SIM_PUBLISHES = (SIM_SCENE_STATE, SIM_TASK_SUCCESS, CLOCK)
 SIM_SUBSCRIBES = (SIM_RESET, SIM_TASK)

@@ -3,8 +3,8 @@
 ROS-free (bags through `taksie_common.bags`). A demonstration bag becomes an `Episode` at the
 training rate (15 Hz by default, the paper's: real demos are recorded at 30 Hz and downsampled):
 - frames at the camera's stamps, every other one for 30 -> 15 Hz (the frames nearest a grid);
-- end-effector pose, gripper width and joint positions sampled at each frame (latest at or
-  before it);
+- end-effector pose, gripper width, joint positions and the wrist camera's frame (where the bag
+  has a wrist camera) sampled at each frame (latest at or before it);
 - actions (T-1, 7): the commanded TCP motion over the step, position (3, base frame, m) and
   rotation (3, rotation vector in the base frame, rad), and the gripper command (+1 open, -1 close)
   in force at the step, from the recorded width commands where the bag has them. The motion is
@@ -30,7 +30,7 @@ from taksie_common.bags import BagError, open_bag
 
 CACHE = Path.home() / '.cache' / 'taksie' / 'episodes'
 OPEN_WIDTH = 0.04  # m: a width command above this opens the gripper
-CACHE_VERSION = 2
+CACHE_VERSION = 3  # 3: the wrist camera's frames
 
 
 class EpisodeError(ValueError):
@@ -45,6 +45,7 @@ class EpisodeTopics:
     pose: str = contract.CURRENT_POSE.topic
     gripper: str = contract.GRIPPER_JOINT_STATES.topic
     joints: str = contract.JOINT_STATES.topic
+    wrist: str = contract.WRIST_IMAGE.topic  # optional: sensor_msgs/Image or CompressedImage
     gripper_command: str = contract.GRIPPER_WIDTH.topic  # optional
     twist_command: str = contract.SERVO_TWIST.topic  # optional: the teleop's Servo twists
     pose_command: str = contract.TARGET_POSE.topic  # optional: the teleop's pose targets
@@ -75,6 +76,7 @@ class Episode:
     actions: np.ndarray  # (T-1, 7) dpos, drot, gripper +1 open / -1 close
     instruction: str
     metadata: dict = field(default_factory=dict)
+    wrist: np.ndarray | None = None  # (T, H', W', 3) uint8 at the frames' stamps; None: no wrist camera
 
     def __len__(self) -> int:
         return len(self.frames)
@@ -163,8 +165,8 @@ def decode(bag: Path, topics: EpisodeTopics = EpisodeTopics(), *, rate: float = 
         missing = [f'{k} ({t})' for k, t in required.items() if t not in present or not present[t].count]
         if missing:
             raise EpisodeError(f'bag {bag} lacks {", ".join(missing)}; it has {sorted(present)}')
-        streams = {key: ([], []) for key in ('image', 'pose', 'gripper', 'joints', 'gripper_command',
-                                             'twist_command', 'pose_command')}
+        streams = {key: ([], []) for key in ('image', 'wrist', 'pose', 'gripper', 'joints',
+                                             'gripper_command', 'twist_command', 'pose_command')}
         by_topic = {getattr(topics, k): k for k in streams}
         instruction, metadata = None, {}
         wanted = [t for t in list(by_topic) + [topics.instruction, topics.metadata] if t in present]
@@ -179,7 +181,7 @@ def decode(bag: Path, topics: EpisodeTopics = EpisodeTopics(), *, rate: float = 
                 continue
             key = by_topic[m.topic]
             times, values = streams[key]
-            if key == 'image':
+            if key in ('image', 'wrist'):
                 values.append(_image(msg, m.msgtype))
                 times.append(_stamp(msg, m.timestamp_ns))
             elif key in ('pose', 'pose_command'):
@@ -217,6 +219,11 @@ def decode(bag: Path, topics: EpisodeTopics = EpisodeTopics(), *, rate: float = 
         return sample_at(stamps, np.asarray(times)[o], np.asarray(values)[o])
 
     ee_pose, gripper, joints = at('pose'), at('gripper'), at('joints')
+    wrist = None
+    if streams['wrist'][0]:  # picked before stacking: no copy of the wrist frames left out
+        times, values = streams['wrist']
+        o = np.argsort(times, kind='stable')
+        wrist = np.stack([values[i] for i in sample_at(stamps, np.asarray(times)[o], o)])
     # The action of step t is what was commanded after frame t, up to frame t + 1.
     if streams['gripper_command'][0]:
         times, values = streams['gripper_command']
@@ -245,7 +252,7 @@ def decode(bag: Path, topics: EpisodeTopics = EpisodeTopics(), *, rate: float = 
     return Episode(name=bag.name, frames=frames, stamps=stamps, ee_pose=ee_pose.astype(np.float64),
                    gripper=gripper.astype(np.float32), joints=joints.astype(np.float32),
                    actions=actions_from(motion, gripper_cmd), instruction=instruction,
-                   metadata=metadata)
+                   metadata=metadata, wrist=wrist)
 
 
 def _cache_key(bag: Path, topics: EpisodeTopics, rate: float) -> str:

@@ -46,12 +46,14 @@ def square_episodes() -> list[np.ndarray]:
 
 
 def write_demo_bag(path, frames: np.ndarray, *, topics=EpisodeTopics(), encoding='rgb8',
-                   instruction='open the drawer', skip=(), storage='sqlite3', commands=None):
+                   instruction='open the drawer', skip=(), storage='sqlite3', commands=None,
+                   wrist=None):
     """A demonstration bag as the recorder writes it: frames at 30 Hz (stamped from t = 1 s,
     received 2 ms later), poses at 60 Hz moving 0.01 m a frame along x, gripper closing at frame
     20 (commanded at frame 18), joint states, the instruction. ``commands='twist'``: the teleop's
     Servo twists at 30 Hz, 0.45 m/s along x (the arm lags them), none sent for frames 10..19;
-    ``'pose'``: pose targets 2 cm ahead of the arm, from frame 4 on."""
+    ``'pose'``: pose targets 2 cm ahead of the arm, from frame 4 on. ``wrist`` (N, h, w, 3): the
+    wrist camera's frames, each stamped 10 ms after the camera frame of its index."""
     streams = {'image': 'sensor_msgs/msg/CompressedImage' if encoding == 'png'
                else 'sensor_msgs/msg/Image', 'pose': 'geometry_msgs/msg/PoseStamped',
                'gripper': 'sensor_msgs/msg/JointState', 'joints': 'sensor_msgs/msg/JointState',
@@ -60,6 +62,8 @@ def write_demo_bag(path, frames: np.ndarray, *, topics=EpisodeTopics(), encoding
         for key, msgtype in streams.items():
             if key not in skip and (key != 'instruction' or instruction):
                 bag.add_topic(getattr(topics, key), msgtype)
+        if wrist is not None:
+            bag.add_topic(topics.wrist, 'sensor_msgs/msg/Image')
         if commands == 'twist':
             bag.add_topic(topics.twist_command, 'geometry_msgs/msg/TwistStamped')
         elif commands == 'pose':
@@ -79,6 +83,9 @@ def write_demo_bag(path, frames: np.ndarray, *, topics=EpisodeTopics(), encoding
                 img.data = f[:, :, ::-1].tobytes()
             if 'image' not in skip:
                 bag.write(topics.image, ns, serialize_message(img))
+            if wrist is not None:
+                bag.write(topics.wrist, ns + 10_000_000,
+                          serialize_message(convert.rgb_to_image(wrist[i], t + 0.01, 'wrist')))
             for k in range(2 * ('pose' not in skip)):
                 tp = t + k / 60
                 bag.write(topics.pose, int(tp * 1e9), serialize_message(

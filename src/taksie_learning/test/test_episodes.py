@@ -55,6 +55,40 @@ def test_actions_are_the_commanded_motion_where_the_bag_has_commands(tmp_path):
     assert np.allclose(pose.actions[3:, 0], 0.3 / 15, atol=1e-4)
 
 
+def wrist_frame(i: int) -> np.ndarray:
+    f = np.zeros((6, 4, 3), np.uint8)
+    f[:, :, 1] = 100 + i
+    return f
+
+
+def no_decode(*a, **k):
+    raise AssertionError('decoded, not read from the cache')
+
+
+def test_the_wrist_camera_is_sampled_at_the_camera_frames_and_cached(tmp_path, monkeypatch):
+    wrist = np.stack([wrist_frame(i) for i in range(N)])
+    bag = write_bag(tmp_path / 'wrist', wrist=wrist)
+    ep = episodes.decode(bag)
+    assert ep.wrist.shape == (N // 2, 6, 4, 3) and ep.wrist.dtype == np.uint8
+    # each wrist frame comes 10 ms after its camera frame: the latest at or before camera frame
+    # 2k is wrist frame 2k - 1 (the first one for k = 0, before the wrist stream starts)
+    assert [int(f[0, 0, 1]) - 100 for f in ep.wrist] == [0] + list(range(1, N - 2, 2))
+    assert np.array_equal(ep.frames, episodes.decode(write_bag(tmp_path / 'plain')).frames)
+    episodes.load(bag, cache=tmp_path / 'cache')
+    monkeypatch.setattr(episodes, 'decode', no_decode)
+    cached = episodes.load(bag, cache=tmp_path / 'cache')
+    assert np.array_equal(cached.wrist, ep.wrist)
+
+
+def test_a_bag_without_the_wrist_camera_loads_without_it(tmp_path, monkeypatch):
+    bag = write_bag(tmp_path / 'plain')
+    assert episodes.decode(bag).wrist is None
+    episodes.load(bag, cache=tmp_path / 'cache')
+    monkeypatch.setattr(episodes, 'decode', no_decode)
+    cached = episodes.load(bag, cache=tmp_path / 'cache')
+    assert cached.wrist is None and len(cached) == N // 2
+
+
 def test_foreign_topic_names_and_bgr8_read_after_remapping(tmp_path):
     topics = EpisodeTopics.parse(['image=/rs/color/image_raw', 'pose=/ee', 'gripper=/hand/js',
                                   'joints=/arm/js', 'instruction=/lang'])

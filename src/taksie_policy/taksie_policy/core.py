@@ -161,33 +161,34 @@ class PolicyRunner:
         self.buffer.clear(gripper)
         self._plan = []
 
-    def prepare(self, image: np.ndarray) -> torch.Tensor:
-        s = self.model.config.image_size
-        return images_to_input(resize_frames(np.asarray(image)[None], s))
+    def prepare(self, image: np.ndarray, size: int | None = None) -> torch.Tensor:
+        return images_to_input(resize_frames(np.asarray(image)[None], size or self.model.config.image_size))
 
     def predict(self, frame: np.ndarray, goal: np.ndarray | None = None, text: np.ndarray | None = None,
-                state: np.ndarray | None = None) -> np.ndarray:
+                state: np.ndarray | None = None, wrist: np.ndarray | None = None) -> np.ndarray:
         """A chunk ``(C, 7)``: the mean of ``samples`` sampled chunks."""
-        n = self.samples
+        n, c = self.samples, self.model.config
         with torch.no_grad():
             obs = self.model.encode(self.prepare(frame), None if goal is None else self.prepare(goal),
                                     None if text is None else torch.as_tensor(text, dtype=torch.float32)[None],
-                                    None if state is None else torch.as_tensor(state, dtype=torch.float32)[None])
+                                    None if state is None else torch.as_tensor(state, dtype=torch.float32)[None],
+                                    None if wrist is None else self.prepare(wrist, c.wrist_size))
             chunks = self.model.act(obs.expand(n, -1), generator=self.generator, scheduler=self.scheduler)
         return chunks.mean(0).numpy()
 
     def act(self, frame: np.ndarray, goal: np.ndarray | None = None, text: np.ndarray | None = None,
-            state: np.ndarray | None = None) -> np.ndarray:
+            state: np.ndarray | None = None, wrist: np.ndarray | None = None) -> np.ndarray:
         """The action ``(7,)`` for this step; advances the step counter. ``state`` is the robot
-        state (:func:`taksie_policy.data.robot_state`) for models with a state input."""
+        state (:func:`taksie_policy.data.robot_state`) for models with a state input, ``wrist``
+        the hand camera's frame for models with a wrist input."""
         if self.execution == 'open_loop':
             if not self._plan:
-                self._plan = list(self.predict(frame, goal, text, state))
+                self._plan = list(self.predict(frame, goal, text, state, wrist))
             actions = self._plan.pop(0)[None]
         elif self.execution == 'latest':
-            actions = self.predict(frame, goal, text, state)[:1]
+            actions = self.predict(frame, goal, text, state, wrist)[:1]
         else:
-            actions = self.predict(frame, goal, text, state)
+            actions = self.predict(frame, goal, text, state, wrist)
         self.buffer.add(self.step, actions)
         action = self.buffer.action(self.step)
         self.step += 1
@@ -231,6 +232,10 @@ class PolicyStep:
     def uses_state(self) -> bool:
         return bool(self.runner.model.config.state_dim)
 
+    @property
+    def uses_wrist(self) -> bool:
+        return bool(self.runner.model.config.wrist_size)
+
     def hold(self, width: float | None = None) -> None:
         """Start over: no buffered chunks, no previous target; ``width`` (m), the gripper's
         measured width, sets the gripper state the averaging starts from."""
@@ -239,9 +244,9 @@ class PolicyStep:
 
     def step(self, frame: np.ndarray, pos: np.ndarray, quat: np.ndarray, *, goal: np.ndarray | None = None,
              text: np.ndarray | None = None, arm_q: np.ndarray | None = None,
-             width: float | None = None) -> Command:
+             width: float | None = None, wrist: np.ndarray | None = None) -> Command:
         state = robot_state(arm_q, width) if self.uses_state else None
-        action = self.runner.act(frame, goal, text, state)
+        action = self.runner.act(frame, goal, text, state, wrist if self.uses_wrist else None)
         target, tquat, grip, clamped = safe_target(action, pos, quat, self.safety, self.reference)
         if self.chain:
             self.reference = (target, tquat)

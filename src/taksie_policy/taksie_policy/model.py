@@ -6,7 +6,9 @@ Shapes: ``B`` batch, ``S`` image size, ``C = chunk`` actions of ``A = 7`` number
 
 - Observation: the current frame, the goal image (``goal='image'``) stacked on channels, and two
   coordinate channels (as the release) -> a conv encoder (stride-2 conv + GroupNorm + SiLU per
-  level) -> flatten -> Linear -> ``embed_dim``. With ``goal='language'`` the encoder sees only the
+  level) -> flatten -> Linear -> ``embed_dim``. With ``wrist_size`` > 0 the hand camera's frame
+  (``wrist_size`` px, no goal: goals stay images of the static camera) goes through a conv encoder
+  of its own and is projected and added. With ``goal='language'`` the encoder sees only the
   frame and the instruction's pooled sentence embedding (``text_dim``) is projected and added.
   With ``state_dim`` > 0 the robot state (:func:`taksie_policy.data.robot_state`: the 7 arm joint
   positions and the gripper width), normalised, is projected and added too.
@@ -50,6 +52,8 @@ class PolicyConfig:
     embed_dim: int = 256
     text_dim: int = 384  # pooled sentence embedding (MiniLM-L6), language goals only
     state_dim: int = 0  # robot state input: 0 none, 8 = 7 arm joints + gripper width
+    wrist_size: int = 0  # hand camera input: 0 none, else its image size (px)
+    control_rate: float = 15.0  # Hz the actions were labelled at; the node must run at it
     chunk: int = 4  # actions predicted per step
     hidden: int = 256
     blocks: int = 3
@@ -65,8 +69,14 @@ class PolicyConfig:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ValueError(f'{name}: must be a positive int, got {value!r}')
-        if isinstance(self.state_dim, bool) or not isinstance(self.state_dim, int) or self.state_dim < 0:
-            raise ValueError(f'state_dim: must be an int >= 0, got {self.state_dim!r}')
+        for name in ('state_dim', 'wrist_size'):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+                raise ValueError(f'{name}: must be an int >= 0, got {value!r}')
+        if self.wrist_size % 2 ** len(self.channels):
+            raise ValueError(f'wrist_size: {self.wrist_size} is not divisible by 2^{len(self.channels)}')
+        if not (isinstance(self.control_rate, (int, float)) and 0 < self.control_rate <= 1000):
+            raise ValueError(f'control_rate: must lie in (0, 1000] Hz, got {self.control_rate!r}')
         if not self.channels or any(ch < 1 or ch % self.groups for ch in self.channels):
             raise ValueError(f'channels: {self.channels} must be positive multiples of groups {self.groups}')
         if self.image_size % 2 ** len(self.channels):
@@ -99,6 +109,17 @@ class ResidualBlock(nn.Module):
         return x + self.net(x)
 
 
+def conv_encoder(c: PolicyConfig, in_channels: int, size: int) -> tuple[nn.Module, nn.Module]:
+    """(stride-2 conv levels of ``c.channels`` -> flatten, Linear -> ``c.embed_dim``) for
+    ``size`` px inputs."""
+    layers, cin = [], in_channels
+    for ch in c.channels:
+        layers += [nn.Conv2d(cin, ch, 3, stride=2, padding=1), nn.GroupNorm(c.groups, ch), nn.SiLU()]
+        cin = ch
+    side = size // 2 ** len(c.channels)
+    return nn.Sequential(*layers, nn.Flatten()), nn.Linear(cin * side * side, c.embed_dim)
+
+
 class DiffusionPolicy(nn.Module):
     """``forward(noisy_chunk (B, C*A), t (B,), obs_embedding (B, E)) -> noise (B, C*A)``;
     :meth:`encode` makes the observation embedding, :meth:`act` samples whole chunks."""
@@ -106,13 +127,13 @@ class DiffusionPolicy(nn.Module):
     def __init__(self, config: PolicyConfig) -> None:
         super().__init__()
         self.config = c = config
-        layers, cin = [], c.in_channels
-        for ch in c.channels:
-            layers += [nn.Conv2d(cin, ch, 3, stride=2, padding=1), nn.GroupNorm(c.groups, ch), nn.SiLU()]
-            cin = ch
-        self.encoder = nn.Sequential(*layers, nn.Flatten())
-        side = c.image_size // 2 ** len(c.channels)
-        self.project = nn.Linear(cin * side * side, c.embed_dim)
+        self.encoder, self.project = conv_encoder(c, c.in_channels, c.image_size)
+        self.wrist = None
+        if c.wrist_size:
+            self.wrist, self.wrist_project = conv_encoder(c, 3 + 2, c.wrist_size)
+            ys, xs = torch.meshgrid(torch.linspace(-1, 1, c.wrist_size), torch.linspace(-1, 1, c.wrist_size),
+                                    indexing='ij')
+            self.register_buffer('wrist_coords', torch.stack([xs, ys])[None], persistent=False)
         self.text = nn.Linear(c.text_dim, c.embed_dim) if c.goal == 'language' else None
         self.state = None
         if c.state_dim:
@@ -155,10 +176,11 @@ class DiffusionPolicy(nn.Module):
 
     # --- networks -------------------------------------------------------------------------------
     def encode(self, frame: torch.Tensor, goal: torch.Tensor | None = None,
-               text: torch.Tensor | None = None, state: torch.Tensor | None = None) -> torch.Tensor:
+               text: torch.Tensor | None = None, state: torch.Tensor | None = None,
+               wrist: torch.Tensor | None = None) -> torch.Tensor:
         """Images float ``(B, 3, S, S)`` in [0, 1] (goal for image goals, text ``(B, text_dim)``
-        for language goals, state ``(B, state_dim)`` when the model has a state input)
-        -> ``(B, embed_dim)``."""
+        for language goals, state ``(B, state_dim)`` when the model has a state input, the hand
+        camera's frame ``(B, 3, W, W)`` when it has a wrist input) -> ``(B, embed_dim)``."""
         c = self.config
         expect = (3, c.image_size, c.image_size)
         if frame.dim() != 4 or tuple(frame.shape[1:]) != expect:
@@ -181,6 +203,12 @@ class DiffusionPolicy(nn.Module):
                 raise ValueError(f'state must be ({frame.shape[0]}, {c.state_dim}), '
                                  f'got {None if state is None else tuple(state.shape)}')
             z = z + self.state((state - self.state_mean) / self.state_std)
+        if self.wrist is not None:
+            expect = (frame.shape[0], 3, c.wrist_size, c.wrist_size)
+            if wrist is None or tuple(wrist.shape) != expect:
+                raise ValueError(f'wrist image must be {expect}, got {None if wrist is None else tuple(wrist.shape)}')
+            x = torch.cat([wrist, self.wrist_coords.expand(frame.shape[0], -1, -1, -1)], dim=1)
+            z = z + self.wrist_project(self.wrist(x * 2 - 1))
         return z
 
     def forward(self, noisy: torch.Tensor, t: torch.Tensor, obs: torch.Tensor) -> torch.Tensor:

@@ -27,7 +27,7 @@ from tqdm import tqdm
 
 from taksie_learning import checkpoint, episodes
 from taksie_learning.checkpoint import CheckpointError
-from taksie_learning.cli import int_tuple
+from taksie_learning.cli import DEVICES, int_tuple, resolve_device
 from taksie_learning.images import resize_frames
 
 from .data import STATE_DIM, WindowConfig, augment, chunks, extend, robot_state, sample_windows
@@ -64,14 +64,15 @@ class Demos:
     actions: list  # per episode float32 (T', 7), extended
     text: list  # per episode (text_dim,) pooled instruction embedding, or None
     states: list  # per episode float32 (T', STATE_DIM) robot state, extended
+    wrist: list  # per episode uint8 (T', W, W, 3) hand camera frames, extended, or None
 
     @property
     def lengths(self) -> list:
         return [len(f) for f in self.frames]
 
 
-def prepare(eps: list, size: int, window: WindowConfig, text=None) -> Demos:
-    frames, actions, texts, states = [], [], [], []
+def prepare(eps: list, size: int, window: WindowConfig, text=None, wrist_size: int = 0) -> Demos:
+    frames, actions, texts, states, wrists = [], [], [], [], []
     pooled = text.pooled([ep.instruction for ep in eps]).numpy() if text is not None and eps else None
     for i, ep in enumerate(eps):
         f, a = extend(resize_frames(ep.frames, size), ep.actions, window.k_delta)
@@ -80,11 +81,19 @@ def prepare(eps: list, size: int, window: WindowConfig, text=None) -> Demos:
         actions.append(a)
         states.append(np.concatenate([state, np.repeat(state[-1:], window.k_delta, axis=0)]))
         texts.append(pooled[i] if pooled is not None else None)
-    return Demos(frames, actions, texts, states)
+        if wrist_size:
+            if ep.wrist is None:
+                raise episodes.EpisodeError(f'{ep.name}: the policy reads the hand camera, the bag has none')
+            wrists.append(extend(resize_frames(ep.wrist, wrist_size), ep.actions, window.k_delta)[0])
+        else:
+            wrists.append(None)
+    return Demos(frames, actions, texts, states, wrists)
 
 
 def batch(model, demos: Demos, rows: np.ndarray, window: WindowConfig, gen: torch.Generator | None):
-    """(observation embedding, action chunks) for (episode, start, goal) rows; augmented if gen."""
+    """(observation embedding, action chunks) for (episode, start, goal) rows on the model's
+    device; augmented (on the CPU) if gen."""
+    device = model.action_mean.device
     obs = images_to_input(np.stack([demos.frames[e][s] for e, s, _ in rows]))
     goal = None
     if model.config.goal == 'image':
@@ -93,12 +102,18 @@ def batch(model, demos: Demos, rows: np.ndarray, window: WindowConfig, gen: torc
         obs, goal = augment(obs, goal, gen)
     text = None
     if model.config.goal == 'language':
-        text = torch.as_tensor(np.stack([demos.text[e] for e, _, _ in rows]))
+        text = torch.as_tensor(np.stack([demos.text[e] for e, _, _ in rows])).to(device)
     state = None
     if model.config.state_dim:
-        state = torch.as_tensor(np.stack([demos.states[e][s] for e, s, _ in rows]))
-    acts = torch.as_tensor(np.stack([chunks(demos.actions[e], s, window.chunk) for e, s, _ in rows]))
-    return model.encode(obs, goal, text, state), acts
+        state = torch.as_tensor(np.stack([demos.states[e][s] for e, s, _ in rows])).to(device)
+    wrist = None
+    if model.config.wrist_size:
+        wrist = images_to_input(np.stack([demos.wrist[e][s] for e, s, _ in rows]))
+        if gen is not None:
+            wrist = augment(wrist, None, gen)[0]
+        wrist = wrist.to(device)
+    acts = torch.as_tensor(np.stack([chunks(demos.actions[e], s, window.chunk) for e, s, _ in rows])).to(device)
+    return model.encode(obs.to(device), None if goal is None else goal.to(device), text, state, wrist), acts
 
 
 def validation_loss(model, demos: Demos, window: WindowConfig, cfg: TrainConfig) -> float:
@@ -134,7 +149,7 @@ def plot_losses(history: list, path: Path) -> None:
 
 
 def train(demos: Demos, held_out: Demos | None, cfg: TrainConfig, pcfg: PolicyConfig, window: WindowConfig,
-          out: Path, *, progress: bool = True) -> dict:
+          out: Path, *, progress: bool = True, device: torch.device = torch.device('cpu')) -> dict:
     out = Path(out)
     run = out / 'train'
     torch.manual_seed(cfg.seed)
@@ -150,11 +165,12 @@ def train(demos: Demos, held_out: Demos | None, cfg: TrainConfig, pcfg: PolicyCo
         model = build_policy(pcfg)
         model.set_statistics(np.concatenate(demos.actions), np.concatenate(demos.states))
         ema = copy.deepcopy(model)
+    model, ema = model.to(device), ema.to(device)
     model.train()
     ema.eval()
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=1e-6)
     if state['step']:
-        checkpoint.load_optimizer(run, opt)
+        checkpoint.load_optimizer(run, opt)  # torch moves the state to the parameters' device
     sched = training_scheduler(pcfg)
     rng = np.random.default_rng([cfg.seed, state['step']])
     gen = torch.Generator().manual_seed(cfg.seed * 1_000_003 + state['step'])
@@ -205,6 +221,8 @@ def main(argv=None) -> int:
     ap.add_argument('--size', type=int, default=64, help='image size (px)')
     ap.add_argument('--channels', type=int_tuple, default=PolicyConfig.channels,
                     help='encoder channels, one stride-2 level each, comma-separated (default %(default)s)')
+    ap.add_argument('--wrist', type=int, default=0, metavar='PX',
+                    help='also read the hand camera at this size (px); 0: the static camera only')
     ap.add_argument('--no-state', action='store_true',
                     help='images (and language) only: no joint positions and gripper width input')
     ap.add_argument('--steps', type=int, default=TrainConfig.steps)
@@ -216,14 +234,17 @@ def main(argv=None) -> int:
     ap.add_argument('--k-delta', type=int, default=WindowConfig.k_delta)
     ap.add_argument('--val-every', type=int, default=TrainConfig.val_every)
     ap.add_argument('--checkpoint-every', type=int, default=TrainConfig.checkpoint_every)
+    ap.add_argument('--device', choices=DEVICES, default='auto', help='where to train (auto: CUDA if present)')
     ap.add_argument('--no-progress', action='store_true')
     args = ap.parse_args(argv)
     try:
         cfg = TrainConfig(steps=args.steps, batch=args.batch, lr=args.lr, seed=args.seed,
                           val_every=args.val_every, checkpoint_every=args.checkpoint_every)
         pcfg = PolicyConfig(goal=args.goal, image_size=args.size, channels=args.channels,
-                            state_dim=0 if args.no_state else STATE_DIM)
+                            state_dim=0 if args.no_state else STATE_DIM, wrist_size=args.wrist,
+                            control_rate=args.rate)
         window = WindowConfig(k_min=args.k_min, k_max=args.k_max, k_delta=args.k_delta, chunk=pcfg.chunk)
+        device = resolve_device(args.device)
         train_eps, val_eps = episodes.from_arguments(args, log=lambda m: print(m, file=sys.stderr))
     except (episodes.EpisodeError, ValueError, OSError) as err:
         ap.exit(1, f'train: error: {err}\n')
@@ -231,10 +252,13 @@ def main(argv=None) -> int:
     if args.goal == 'language':
         from taksie_learning.text import MiniLMText
         text = MiniLMText()
-    demos = prepare(train_eps, args.size, window, text)
-    held_out = prepare(val_eps, args.size, window, text) if val_eps else None
     try:
-        metrics = train(demos, held_out, cfg, pcfg, window, args.out, progress=not args.no_progress)
+        demos = prepare(train_eps, args.size, window, text, args.wrist)
+        held_out = prepare(val_eps, args.size, window, text, args.wrist) if val_eps else None
+    except episodes.EpisodeError as err:
+        ap.exit(1, f'train: error: {err}\n')
+    try:
+        metrics = train(demos, held_out, cfg, pcfg, window, args.out, progress=not args.no_progress, device=device)
     except CheckpointError as err:
         ap.exit(1, f'train: error: {err}\n')
     print(json.dumps(metrics))

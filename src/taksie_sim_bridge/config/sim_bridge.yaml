@@ -19,6 +19,14 @@ sim_bridge:
     image_topic: "/camera/color/image_raw"  # camera image topic
     camera_info_topic: "/camera/color/camera_info"  # camera info topic
     camera_frame_id: "camera_color_optical_frame"  # camera frame
+    wrist_camera: true  # render and publish the wrist camera (a D405 on the hand)
+    wrist_camera_rate: 30.0  # wrist camera frames per sim second (Hz)
+    wrist_camera_width: 96  # wrist camera image width (px)
+    wrist_camera_height: 96  # wrist camera image height (px)
+    wrist_camera_fov_deg: 58.0  # wrist camera vertical field of view (deg)
+    wrist_image_topic: "/wrist_camera/color/image_raw"  # wrist camera image topic
+    wrist_camera_info_topic: "/wrist_camera/color/camera_info"  # wrist camera info topic
+    wrist_camera_frame_id: "wrist_camera_color_optical_frame"  # wrist camera frame
     max_linear_speed: 0.25  # TCP speed cap (m/s)
     max_angular_speed: 1.0  # TCP rotation speed cap (rad/s)
     max_target_jump: 0.3  # a pose target farther than this from the TCP is a reflex (m)

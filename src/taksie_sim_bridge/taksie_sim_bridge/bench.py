@@ -1,12 +1,13 @@
-"""Benchmark: control steps per second with a camera frame rendered every control step.
+"""Benchmark: control steps per second with camera frames rendered every control step.
 
-    ros2 run taksie_sim_bridge bench [--out out/bench] [--sizes 64 96 200] [--seconds 8]
+    ros2 run taksie_sim_bridge bench [--out out/bench] [--sizes 64 96 200] [--wrist-size 96]
+                                     [--seconds 8]
 
-Two loops per image size, each against real time at 15 Hz (a real-time factor of 1 is 15
-control steps per wall second):
+Two loops per static camera size, each against real time at 15 Hz (a real-time factor of 1 is
+15 control steps per wall second), the wrist camera at --wrist-size (0: without it):
 - core: the ROS-free `Bridge` driving the scripted drawer opening (a pose target per control
-  step, 16 physics ticks, one render);
-- node: the `sim_bridge` node in fast mode (`real_time_factor: 0`, `camera_rate: 15`), every
+  step, 16 physics ticks, one render of each camera, each timed);
+- node: the `sim_bridge` node in fast mode (`real_time_factor: 0`, both cameras at 15 Hz), every
   topic published through rclpy and Fast DDS.
 Writes sim_bridge.json and sim_bridge.md to --out.
 """
@@ -27,15 +28,17 @@ from rclpy.parameter import Parameter
 from . import scripted
 from .core import Bridge, BridgeConfig
 from .node import SimBridgeNode
-from .world import CameraSpec
+from .world import CameraSpec, WristCameraSpec
 
 CONTROL_RATE = 15.0
 
 
-def bench_core(size: int, seconds: float) -> dict:
-    bridge = Bridge(BridgeConfig(camera=CameraSpec(width=size, height=size)), seed=3)
+def bench_core(size: int, wrist_size: int, seconds: float) -> dict:
+    wrist = (dict(wrist_camera=WristCameraSpec(width=wrist_size, height=wrist_size)) if wrist_size
+             else dict(wrist_camera_enabled=False))
+    bridge = Bridge(BridgeConfig(camera=CameraSpec(width=size, height=size), **wrist), seed=3)
     ticks = round(bridge.config.physics_rate / CONTROL_RATE)
-    render_s = []
+    render_s, wrist_s = [], []
     steps = 0
     start = time.perf_counter()
     while time.perf_counter() - start < seconds:
@@ -50,20 +53,30 @@ def bench_core(size: int, seconds: float) -> dict:
             t = time.perf_counter()
             bridge.world.render()
             render_s.append(time.perf_counter() - t)
+            if wrist_size:
+                t = time.perf_counter()
+                bridge.world.render_wrist()
+                wrist_s.append(time.perf_counter() - t)
             steps += 1
     wall = time.perf_counter() - start
     bridge.close()
-    return {'control_steps_per_s': steps / wall, 'real_time_factor': steps / wall / CONTROL_RATE,
-            'render_ms_median': 1e3 * float(np.median(render_s)), 'control_steps': steps}
+    row = {'control_steps_per_s': steps / wall, 'real_time_factor': steps / wall / CONTROL_RATE,
+           'render_ms_median': 1e3 * float(np.median(render_s)), 'control_steps': steps}
+    if wrist_s:
+        row['wrist_render_ms_median'] = 1e3 * float(np.median(wrist_s))
+    return row
 
 
-def bench_node(size: int, seconds: float) -> dict:
+def bench_node(size: int, wrist_size: int, seconds: float) -> dict:
     ctx = Context()
     rclpy.init(context=ctx)
+    wrist = [Parameter('wrist_camera_rate', value=CONTROL_RATE),
+             Parameter('wrist_camera_width', value=wrist_size),
+             Parameter('wrist_camera_height', value=wrist_size)] if wrist_size else []
     node = SimBridgeNode(context=ctx, parameter_overrides=[
         Parameter('real_time_factor', value=0.0), Parameter('camera_rate', value=CONTROL_RATE),
         Parameter('camera_width', value=size), Parameter('camera_height', value=size),
-        Parameter('seed', value=3)])
+        Parameter('wrist_camera', value=wrist_size > 0), *wrist, Parameter('seed', value=3)])
     executor = SingleThreadedExecutor(context=ctx)
     executor.add_node(node)
     sim0 = node.bridge.time
@@ -80,28 +93,39 @@ def bench_node(size: int, seconds: float) -> dict:
 
 
 def markdown(rows: list) -> str:
-    lines = ['| image | loop | control steps/s | x real time (15 Hz) | render (ms, median) |',
-             '|---|---|---|---|---|']
+    lines = ['| image | wrist | loop | control steps/s | x real time (15 Hz) | render (ms, median) '
+             '| wrist render (ms, median) |', '|---|---|---|---|---|---|---|']
     for r in rows:
-        render = f"{r['render_ms_median']:.1f}" if 'render_ms_median' in r else '-'
-        lines.append(f"| {r['size']}x{r['size']} | {r['loop']} | {r['control_steps_per_s']:.1f} | "
-                     f"{r['real_time_factor']:.2f} | {render} |")
+        render, wrist = (f'{r[k]:.1f}' if k in r else '-'
+                         for k in ('render_ms_median', 'wrist_render_ms_median'))
+        wrist_size = f"{r['wrist_size']}x{r['wrist_size']}" if r['wrist_size'] else 'off'
+        lines.append(f"| {r['size']}x{r['size']} | {wrist_size} | {r['loop']} | "
+                     f"{r['control_steps_per_s']:.1f} | {r['real_time_factor']:.2f} | {render} | "
+                     f"{wrist} |")
     return '\n'.join(lines) + '\n'
 
 
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     parser.add_argument('--out', type=Path, default=Path('out/bench'))
-    parser.add_argument('--sizes', type=int, nargs='+', default=[64, 96, 200])
+    parser.add_argument('--sizes', type=int, nargs='+', default=[64, 96, 200],
+                        help='static camera sizes (px, square)')
+    parser.add_argument('--wrist-size', type=int, default=WristCameraSpec().width,
+                        help='wrist camera size (px, square; 0: without the wrist camera)')
     parser.add_argument('--seconds', type=float, default=8.0, help='wall seconds per measurement')
     args = parser.parse_args(rclpy.utilities.remove_ros_args(argv or sys.argv)[1:])
+    if args.wrist_size and not 16 <= args.wrist_size <= 2048:
+        parser.error(f'--wrist-size {args.wrist_size} must be 0 or in [16, 2048]')
     rows = []
     for size in args.sizes:
         for loop, fn in (('core', bench_core), ('node', bench_node)):
-            row = {'size': size, 'loop': loop, **fn(size, args.seconds)}
+            row = {'size': size, 'wrist_size': args.wrist_size, 'loop': loop,
+                   **fn(size, args.wrist_size, args.seconds)}
             rows.append(row)
+            renders = ''.join(f', {name} {row[k]:.1f} ms a frame' for name, k in (
+                ('render', 'render_ms_median'), ('wrist', 'wrist_render_ms_median')) if k in row)
             print(f"{size:4d} px {loop}: {row['control_steps_per_s']:6.1f} control steps/s, "
-                  f"{row['real_time_factor']:.2f}x real time", flush=True)
+                  f"{row['real_time_factor']:.2f}x real time{renders}", flush=True)
     args.out.mkdir(parents=True, exist_ok=True)
     meta = {'machine': platform.processor() or platform.machine(), 'python': platform.python_version(),
             'seconds_per_measurement': args.seconds, 'physics_rate': 240.0, 'control_rate': CONTROL_RATE}

@@ -30,7 +30,7 @@ from taksie_common import contract, fr3, geometry, tasks
 from taksie_common.scene_state import SceneState
 
 from . import impedance
-from .world import CameraSpec, World
+from .world import CameraSpec, World, WristCameraSpec
 
 MAX_REACH = 1.2  # m from the base: a target farther out is absurd, not a jump
 JOINT_LIMIT_MARGIN = 0.02  # rad past a range before it counts as a violation
@@ -66,6 +66,8 @@ class BridgeConfig:
     twist_noise_tau: float = 0.3  # s, correlation time of that noise
     gains: impedance.ImpedanceGains = field(default_factory=impedance.ImpedanceGains)
     camera: CameraSpec = field(default_factory=CameraSpec)
+    wrist_camera: WristCameraSpec = field(default_factory=WristCameraSpec)
+    wrist_camera_enabled: bool = True  # off: the world has no wrist camera to render
 
     def __post_init__(self):
         checks = (('physics_rate', 30.0, 5000.0), ('max_linear_speed', 0.0, fr3.CARTESIAN_SPEED_HARD),
@@ -88,10 +90,16 @@ class BridgeConfig:
         if self.max_target_jump <= self.pose_clip:
             raise ValueError(f'max_target_jump ({self.max_target_jump}) must exceed '
                              f'pose_clip ({self.pose_clip})')
-        for name in ('width', 'height'):
-            value = getattr(self.camera, name)
-            if not (isinstance(value, int) and 16 <= value <= 2048):
-                raise ValueError(f'camera {name} = {value!r} must be an integer in [16, 2048]')
+        if not isinstance(self.wrist_camera_enabled, bool):
+            raise ValueError(f'wrist_camera_enabled = {self.wrist_camera_enabled!r} must be a bool')
+        for camera in ('camera', 'wrist_camera'):
+            spec = getattr(self, camera)
+            for name in ('width', 'height'):
+                value = getattr(spec, name)
+                if not (isinstance(value, int) and 16 <= value <= 2048):
+                    raise ValueError(f'{camera} {name} = {value!r} must be an integer in [16, 2048]')
+            if not (isinstance(spec.fov_deg, (int, float)) and 1.0 <= spec.fov_deg <= 170.0):
+                raise ValueError(f'{camera} fov_deg = {spec.fov_deg!r} must lie in [1, 170] deg')
 
 
 def _vector(values, n: int, what: str) -> np.ndarray:
@@ -110,7 +118,9 @@ def _check_frame(frame_id: str) -> None:
 class Bridge:
     def __init__(self, config: BridgeConfig = BridgeConfig(), *, seed: int = 0, gui: bool = False):
         self.config = config
-        self.world = World(physics_rate=config.physics_rate, camera=config.camera, gui=gui)
+        self.world = World(physics_rate=config.physics_rate, camera=config.camera,
+                           wrist_camera=config.wrist_camera if config.wrist_camera_enabled else None,
+                           gui=gui)
         self.errors: list = []  # reflex reasons since the last recovery
         self._divider = round(config.physics_rate / config.control_rate)
         self._ticks = 0

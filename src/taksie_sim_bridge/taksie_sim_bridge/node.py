@@ -1,7 +1,8 @@
 """`ros2 run taksie_sim_bridge node`: the FR3 stand-in on the ROS graph.
 
 Thin glue around `core.Bridge`: parameters, the contract's publishers and subscribers, the sim
-clock. Every decision (limits, reflexes, stale commands, success) lives in the core.
+clock. Every decision (limits, reflexes, stale commands, success) lives in the core. Besides the
+static camera it publishes the wrist camera (a D405 on the hand, `wrist_camera` parameters).
 """
 
 import json
@@ -27,10 +28,11 @@ from taksie_common.tasks import UnknownTaskError
 
 from .core import POSE_CONTROLS, Bridge, BridgeConfig, CommandRejected, Mode
 from .impedance import ImpedanceGains
-from .world import CameraSpec
+from .world import CameraSpec, WristCameraSpec
 
 DIAGNOSTIC_NAME = 'franka_sim: robot state'
 WAKE_PERIOD = 1 / 60  # s of sim time between executor wake-ups (commands are read at 60 Hz)
+WRIST = WristCameraSpec()  # the wrist camera's defaults
 
 
 def _float(lo: float, hi: float, text: str) -> ParameterDescriptor:
@@ -61,6 +63,18 @@ PARAMETERS = {
     'image_topic': (c.CAMERA_IMAGE.topic, ParameterDescriptor(description='camera image topic', read_only=True)),
     'camera_info_topic': (c.CAMERA_INFO.topic, ParameterDescriptor(description='camera info topic', read_only=True)),
     'camera_frame_id': ('camera_color_optical_frame', ParameterDescriptor(description='camera frame', read_only=True)),
+    'wrist_camera': (True, ParameterDescriptor(description='render and publish the wrist camera (a D405 on the hand)',
+                                               read_only=True)),
+    'wrist_camera_rate': (c.WRIST_IMAGE.rate_hz, _float(1.0, 240.0, 'wrist camera frames per sim second (Hz)')),
+    'wrist_camera_width': (WRIST.width, _int(16, 2048, 'wrist camera image width (px)')),
+    'wrist_camera_height': (WRIST.height, _int(16, 2048, 'wrist camera image height (px)')),
+    'wrist_camera_fov_deg': (WRIST.fov_deg, _float(10.0, 120.0, 'wrist camera vertical field of view (deg)')),
+    'wrist_image_topic': (c.WRIST_IMAGE.topic, ParameterDescriptor(description='wrist camera image topic',
+                                                                   read_only=True)),
+    'wrist_camera_info_topic': (c.WRIST_INFO.topic, ParameterDescriptor(description='wrist camera info topic',
+                                                                        read_only=True)),
+    'wrist_camera_frame_id': ('wrist_camera_color_optical_frame',
+                              ParameterDescriptor(description='wrist camera frame', read_only=True)),
     'max_linear_speed': (0.25, _float(0.01, fr3.CARTESIAN_SPEED_HARD, 'TCP speed cap (m/s)')),
     'max_angular_speed': (1.0, _float(0.01, fr3.CARTESIAN_ROT_SPEED_HARD, 'TCP rotation speed cap (rad/s)')),
     'max_target_jump': (0.3, _float(0.05, 1.2, 'a pose target farther than this from the TCP is a reflex (m)')),
@@ -86,6 +100,8 @@ class SimBridgeNode(Node):
         self.params = p
         camera = CameraSpec(width=p['camera_width'], height=p['camera_height'],
                             fov_deg=p['camera_fov_deg'])
+        wrist = WristCameraSpec(width=p['wrist_camera_width'], height=p['wrist_camera_height'],
+                                fov_deg=p['wrist_camera_fov_deg'])
         self.bridge = Bridge(BridgeConfig(physics_rate=p['physics_rate'],
                                           control_rate=p['control_rate'],
                                           max_linear_speed=p['max_linear_speed'],
@@ -98,14 +114,15 @@ class SimBridgeNode(Node):
                                           twist_noise=p['twist_noise'], twist_noise_tau=p['twist_noise_tau'],
                                           gains=ImpedanceGains(stiffness=p['stiffness'],
                                                                rot_stiffness=p['rot_stiffness']),
-                                          camera=camera),
+                                          camera=camera, wrist_camera=wrist,
+                                          wrist_camera_enabled=p['wrist_camera']),
                              seed=p['seed'], gui=p['gui'])
         self.episode = 0
         self.request_id = None
         self._tick = 0
         self._every = {key: max(1, round(p['physics_rate'] / p[f'{key}_rate']))
                        for key in ('joint_states', 'gripper_states', 'franka_states', 'scene_state',
-                                   'diagnostics', 'camera')}
+                                   'diagnostics', 'camera', 'wrist_camera')}
         self._last_mode = None
         self._rejections = {}  # command kind -> (wall time last logged, repeats since)
 
@@ -117,6 +134,9 @@ class SimBridgeNode(Node):
         self.pub_gripper = pub(JointState, c.GRIPPER_JOINT_STATES.topic, profile(c.GRIPPER_JOINT_STATES))
         self.pub_image = pub(Image, p['image_topic'], profile(c.CAMERA_IMAGE))
         self.pub_info = pub(CameraInfo, p['camera_info_topic'], profile(c.CAMERA_INFO))
+        if p['wrist_camera']:
+            self.pub_wrist_image = pub(Image, p['wrist_image_topic'], profile(c.WRIST_IMAGE))
+            self.pub_wrist_info = pub(CameraInfo, p['wrist_camera_info_topic'], profile(c.WRIST_INFO))
         self.pub_diag = pub(DiagnosticArray, c.DIAGNOSTICS.topic, profile(c.DIAGNOSTICS))
         self.pub_scene = pub(String, c.SIM_SCENE_STATE.topic, profile(c.SIM_SCENE_STATE))
         self.pub_success = pub(String, c.SIM_TASK_SUCCESS.topic, profile(c.SIM_TASK_SUCCESS))
@@ -141,9 +161,11 @@ class SimBridgeNode(Node):
         self.timer = self.create_timer(period, self._on_timer,
                                        clock=Clock(clock_type=ClockType.STEADY_TIME))
         self._publish_scene()
+        wrist_text = (f'{wrist.width}x{wrist.height} wrist camera at {p["wrist_camera_rate"]} Hz'
+                      if p['wrist_camera'] else 'no wrist camera')
         self.get_logger().info(
             f'FR3 sim bridge up: seed {p["seed"]}, {p["camera_width"]}x{p["camera_height"]} camera '
-            f'at {p["camera_rate"]} Hz, real_time_factor {self._rtf or "max"}')
+            f'at {p["camera_rate"]} Hz, {wrist_text}, real_time_factor {self._rtf or "max"}')
 
     # --- the sim loop --------------------------------------------------------------------------
 
@@ -173,6 +195,8 @@ class SimBridgeNode(Node):
                 fr3.FINGER_JOINTS, [w / 2] * 2, b.world.finger_dq(), [0.0, 0.0], now))
         if self._tick % e['camera'] == 0:
             self._publish_camera(now)
+        if self.params['wrist_camera'] and self._tick % e['wrist_camera'] == 0:
+            self._publish_wrist_camera(now)
         if self._tick % e['scene_state'] == 0:
             self._publish_scene()
         if self._tick % e['diagnostics'] == 0 or b.mode is not self._last_mode:
@@ -199,6 +223,13 @@ class SimBridgeNode(Node):
         self.pub_image.publish(convert.rgb_to_image(w.render(), now, frame))
         cam = w.camera
         self.pub_info.publish(convert.camera_info(cam.intrinsics, cam.width, cam.height, now, frame))
+
+    def _publish_wrist_camera(self, now: float) -> None:
+        w = self.bridge.world
+        frame = self.params['wrist_camera_frame_id']
+        self.pub_wrist_image.publish(convert.rgb_to_image(w.render_wrist(), now, frame))
+        cam = w.wrist_camera
+        self.pub_wrist_info.publish(convert.camera_info(cam.intrinsics, cam.width, cam.height, now, frame))
 
     def _publish_scene(self) -> None:
         d = self.bridge.scene_state().to_dict()

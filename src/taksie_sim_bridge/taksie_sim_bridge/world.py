@@ -1,8 +1,8 @@
-"""The PyBullet world: the FR3 stand-in on a CALVIN-like desk, its scene state and its camera.
+"""The PyBullet world: the FR3 stand-in on a CALVIN-like desk, its scene state and its cameras.
 
 ROS-free and command-free: `World` owns the physics client, resets and reads the scene, renders
-the camera and moves joints where it is told. Deciding where to move (targets, limits, safety) is
-`core.py`'s job.
+the static camera and the wrist camera and moves joints where it is told. Deciding where to move
+(targets, limits, safety) is `core.py`'s job.
 """
 
 import math
@@ -23,6 +23,12 @@ SETTLE_SECONDS = 0.4
 SOLVER_ITERATIONS = 20  # half the cost of PyBullet's 50 per step; stacks of three stay up
 
 
+def pinhole_intrinsics(width: int, height: int, fov_deg: float) -> np.ndarray:
+    """3x3 K of the pinhole the renderer uses: square pixels, `fov_deg` vertical, centred."""
+    f = (height / 2) / math.tan(math.radians(fov_deg) / 2)
+    return np.array([[f, 0, width / 2], [0, f, height / 2], [0, 0, 1.0]])
+
+
 @dataclass(frozen=True)
 class CameraSpec:
     width: int = 200
@@ -36,15 +42,44 @@ class CameraSpec:
     @property
     def intrinsics(self) -> np.ndarray:
         """3x3 K of the pinhole the renderer uses."""
-        f = (self.height / 2) / math.tan(math.radians(self.fov_deg) / 2)
-        return np.array([[f, 0, self.width / 2], [0, f, self.height / 2], [0, 0, 1.0]])
+        return pinhole_intrinsics(self.width, self.height, self.fov_deg)
+
+
+@dataclass(frozen=True)
+class WristCameraSpec:
+    """A RealSense D405 on the FR3 hand, rigidly mounted: its pose in fr3_hand_tcp and its pinhole.
+
+    The camera sits beside the hand on its +x side, behind the fingertips (0.009 m past the TCP),
+    and looks along the approach axis (+z) turned by `tilt_deg` toward the fingers, so that the
+    fingertips show at the bottom of the image and the hand's +x is the image's up.
+    """
+
+    width: int = 96
+    height: int = 96
+    fov_deg: float = 58.0  # vertical: the D405's colour field of view (87 x 58 deg)
+    offset: tuple = (0.06, 0.0, -0.07)  # m in fr3_hand_tcp: clear of the hand body (x <= 0.032)
+    tilt_deg: float = 18.0  # about the TCP's y axis, from +z toward the fingers
+    near: float = 0.01  # m: nothing between the fingers is clipped (their tips are 0.1 m away)
+    far: float = 2.0
+
+    @property
+    def intrinsics(self) -> np.ndarray:
+        """3x3 K of the pinhole the renderer uses."""
+        return pinhole_intrinsics(self.width, self.height, self.fov_deg)
+
+    def mount(self) -> tuple:
+        """Position (3,), viewing direction (3,) and image-up direction (3,) in fr3_hand_tcp."""
+        t = math.radians(self.tilt_deg)
+        return (np.asarray(self.offset, dtype=float), np.array([-math.sin(t), 0.0, math.cos(t)]),
+                np.array([math.cos(t), 0.0, math.sin(t)]))
 
 
 class World:
     def __init__(self, *, physics_rate: float = 240.0, camera: CameraSpec = CameraSpec(),
-                 gui: bool = False):
+                 wrist_camera: WristCameraSpec | None = WristCameraSpec(), gui: bool = False):
         self.dt = 1.0 / physics_rate
         self.camera = camera
+        self.wrist_camera = wrist_camera  # None: no wrist camera
         self.client = pb.connect(pb.GUI if gui else pb.DIRECT)
         self._pb = _Bound(self.client)
         p = self._pb
@@ -70,6 +105,11 @@ class World:
         self._view = pb.computeViewMatrix(camera.eye, camera.target, (0, 0, 1))
         self._proj = pb.computeProjectionMatrixFOV(camera.fov_deg, camera.width / camera.height,
                                                    camera.near, camera.far)
+        if wrist_camera is not None:
+            self._wrist_mount = wrist_camera.mount()
+            self._wrist_proj = pb.computeProjectionMatrixFOV(
+                wrist_camera.fov_deg, wrist_camera.width / wrist_camera.height, wrist_camera.near,
+                wrist_camera.far)
         self.led = 0
         self.lightbulb = 0
         self._button_was_pressed = False
@@ -345,15 +385,30 @@ class World:
     def _link_name(self, link: int) -> str:
         return self._pb.getJointInfo(self.robot, link)[12].decode() if link >= 0 else 'fr3_link0'
 
-    # --- camera ----------------------------------------------------------------------------------
+    # --- cameras ---------------------------------------------------------------------------------
 
     def render(self) -> np.ndarray:
         """The static camera's RGB frame, (H, W, 3) uint8."""
-        c = self.camera
+        return self._render(self.camera.width, self.camera.height, self._view, self._proj)
+
+    def render_wrist(self) -> np.ndarray:
+        """The wrist camera's RGB frame, (H, W, 3) uint8, from where the hand is now."""
+        c = self.wrist_camera
+        if c is None:
+            raise RuntimeError('this world has no wrist camera (wrist_camera=None)')
+        pos, quat = self.tcp_pose()
+        rot = np.asarray(pb.getMatrixFromQuaternion(quat)).reshape(3, 3)
+        offset, forward, up = self._wrist_mount
+        eye = pos + rot @ offset
+        view = pb.computeViewMatrix(eye.tolist(), (eye + rot @ forward).tolist(),
+                                    (rot @ up).tolist())
+        return self._render(c.width, c.height, view, self._wrist_proj)
+
+    def _render(self, width: int, height: int, view, proj) -> np.ndarray:
         _, _, rgba, _, _ = self._pb.getCameraImage(
-            c.width, c.height, self._view, self._proj, renderer=pb.ER_TINY_RENDERER,
+            width, height, view, proj, renderer=pb.ER_TINY_RENDERER,
             flags=pb.ER_NO_SEGMENTATION_MASK)
-        return np.asarray(rgba, dtype=np.uint8).reshape(c.height, c.width, 4)[:, :, :3].copy()
+        return np.asarray(rgba, dtype=np.uint8).reshape(height, width, 4)[:, :, :3].copy()
 
     def close(self) -> None:
         if self.client is not None and pb.isConnected(self.client):

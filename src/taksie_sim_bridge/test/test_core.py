@@ -8,7 +8,7 @@ import pytest
 
 from taksie_common import fr3, geometry
 from taksie_sim_bridge.core import Bridge, BridgeConfig, CommandRejected, Mode
-from taksie_sim_bridge.world import CameraSpec
+from taksie_sim_bridge.world import CameraSpec, WristCameraSpec
 
 
 @pytest.fixture(scope='module')
@@ -277,7 +277,8 @@ def test_seeds_give_different_scenes(bridge):
     dict(physics_rate=0.0), dict(max_linear_speed=5.0), dict(max_linear_speed=math.nan),
     dict(control_rate=100.0), dict(pose_clip=0.5, max_target_jump=0.3),
     dict(camera=CameraSpec(width=4, height=4)), dict(pose_control='torque'),
-    dict(contact_filter=-0.1),
+    dict(contact_filter=-0.1), dict(wrist_camera=WristCameraSpec(width=8)),
+    dict(wrist_camera=WristCameraSpec(fov_deg=math.nan)), dict(wrist_camera_enabled='yes'),
 ])
 def test_bad_configuration_is_refused_with_the_parameter_named(bad):
     with pytest.raises(ValueError, match=next(iter(bad)) if 'camera' not in bad else 'camera'):

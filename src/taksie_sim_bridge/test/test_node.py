@@ -3,10 +3,12 @@
 import json
 import math
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
 import rclpy
+import yaml
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseStamped, TwistStamped
 from rcl_interfaces.msg import Log
@@ -15,18 +17,18 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
-from sensor_msgs.msg import Image, JointState
+from sensor_msgs.msg import CameraInfo, Image, JointState
 from std_msgs.msg import Float64, String
 from std_srvs.srv import Trigger
 
 from taksie_common import convert
-from taksie_sim_bridge.node import SimBridgeNode
+from taksie_sim_bridge.node import PARAMETERS, SimBridgeNode
 
 R, B = ReliabilityPolicy.RELIABLE, ReliabilityPolicy.BEST_EFFORT
 V, T = DurabilityPolicy.VOLATILE, DurabilityPolicy.TRANSIENT_LOCAL
 
-# Transcribed from ROBOT_INTERFACE.md (and the sim-only /sim interfaces the README documents),
-# independently of taksie_common.contract, so that a wrong contract fails here.
+# Transcribed from ROBOT_INTERFACE.md (and the wrist camera and the sim-only /sim interfaces the
+# README documents), independently of taksie_common.contract, so that a wrong contract fails here.
 PUBLISHED = {
     '/franka/joint_states': ('sensor_msgs/msg/JointState', R, V),
     '/joint_states': ('sensor_msgs/msg/JointState', R, V),
@@ -36,6 +38,8 @@ PUBLISHED = {
     '/franka_gripper/joint_states': ('sensor_msgs/msg/JointState', R, V),
     '/camera/color/image_raw': ('sensor_msgs/msg/Image', B, V),
     '/camera/color/camera_info': ('sensor_msgs/msg/CameraInfo', B, V),
+    '/wrist_camera/color/image_raw': ('sensor_msgs/msg/Image', B, V),
+    '/wrist_camera/color/camera_info': ('sensor_msgs/msg/CameraInfo', B, V),
     '/diagnostics': ('diagnostic_msgs/msg/DiagnosticArray', R, V),
     '/clock': ('rosgraph_msgs/msg/Clock', R, V),
     '/sim/scene_state': ('std_msgs/msg/String', R, T),
@@ -50,6 +54,8 @@ SUBSCRIBED = {
 }
 SERVICES = {'/franka_gripper/stop': 'std_srvs/srv/Trigger',
             '/franka/error_recovery': 'std_srvs/srv/Trigger'}
+WRIST_SIZE = (48, 40)  # width, height: not square, so that K's two centres differ
+WRIST_FOV = 58.0  # deg, vertical: a D405's colour camera
 
 
 class Graph:
@@ -59,7 +65,9 @@ class Graph:
         self.ctx = Context()
         rclpy.init(context=self.ctx)
         overrides = [Parameter('real_time_factor', value=0.0), Parameter('camera_width', value=64),
-                     Parameter('camera_height', value=64), Parameter('seed', value=1)]
+                     Parameter('camera_height', value=64), Parameter('seed', value=1),
+                     Parameter('wrist_camera_width', value=WRIST_SIZE[0]),
+                     Parameter('wrist_camera_height', value=WRIST_SIZE[1])]
         overrides += [Parameter(k, value=v) for k, v in params.items()]
         self.bridge = SimBridgeNode(context=self.ctx, parameter_overrides=overrides)
         self.probe = Node('probe', context=self.ctx)
@@ -151,6 +159,59 @@ def test_state_topics_carry_fr3_names_and_rates(graph):
     img = graph.latest['/camera/color/image_raw']
     assert (img.width, img.height, img.encoding) == (64, 64, 'rgb8')
     assert graph.latest['/franka_robot_state_broadcaster/current_pose'].header.frame_id == 'base'
+
+
+def test_wrist_camera_streams_at_its_rate_with_the_intrinsics_of_its_frames(graph):
+    best = QoSProfile(depth=100, reliability=B)
+    images, infos, static = [], [], []
+    graph.probe.create_subscription(Image, '/wrist_camera/color/image_raw', images.append, best)
+    graph.probe.create_subscription(CameraInfo, '/wrist_camera/color/camera_info', infos.append, best)
+    graph.probe.create_subscription(Image, '/camera/color/image_raw', static.append, best)
+    graph.spin_until(lambda: images and infos, 'the first wrist frame')
+    graph.spin_sim(1.05)
+    img, info = images[-1], infos[-1]
+    assert (img.width, img.height, img.encoding) == (*WRIST_SIZE, 'rgb8')
+    assert img.header.frame_id == info.header.frame_id == 'wrist_camera_color_optical_frame'
+    stamps = np.array([convert.from_time(m.header.stamp) for m in images])
+    assert np.median(np.diff(stamps)) == pytest.approx(1 / 30, abs=0.003)
+    info_stamps = {convert.from_time(m.header.stamp) for m in infos}
+    assert set(stamps[-10:]) <= info_stamps  # each frame has its CameraInfo, stamped alike
+    # stamped the same way as the static camera: both at 30 Hz on the same sim ticks
+    assert set(stamps[-10:]) <= {convert.from_time(m.header.stamp) for m in static}
+    width, height = WRIST_SIZE
+    f = (height / 2) / math.tan(math.radians(WRIST_FOV) / 2)  # square pixels, vertical FOV
+    assert (info.width, info.height) == WRIST_SIZE
+    assert np.allclose(info.k, [f, 0, width / 2, 0, f, height / 2, 0, 0, 1])
+    assert np.allclose(np.reshape(info.p, (3, 4))[:, :3], np.reshape(info.k, (3, 3)))
+    frame = convert.image_to_rgb(img)
+    assert frame.std() > 10  # a view, not a blank
+
+
+def test_a_disabled_wrist_camera_is_neither_rendered_nor_published():
+    g = Graph(wrist_camera=False)
+    try:
+        got = []
+        g.probe.create_subscription(Image, '/wrist_camera/color/image_raw', got.append,
+                                    QoSProfile(depth=10, reliability=B))
+        g.spin_until(lambda: g.probe.get_publishers_info_by_topic('/camera/color/camera_info')
+                     and '/camera/color/image_raw' in g.latest, 'the static camera')
+        g.spin_sim(0.5)
+        for topic in ('/wrist_camera/color/image_raw', '/wrist_camera/color/camera_info'):
+            assert g.probe.get_publishers_info_by_topic(topic) == [], topic
+        assert got == [] and g.bridge.bridge.world.wrist_camera is None  # nothing to render
+    finally:
+        g.close()
+
+
+def test_the_parameter_file_lists_every_parameter_with_its_default_and_description():
+    path = Path(__file__).resolve().parents[1] / 'config' / 'sim_bridge.yaml'
+    text = path.read_text()
+    listed = yaml.safe_load(text)['sim_bridge']['ros__parameters']
+    assert list(listed) == list(PARAMETERS)
+    for name, (default, descriptor) in PARAMETERS.items():
+        assert listed[name] == default and type(listed[name]) is type(default), name
+        line = next(line for line in text.splitlines() if line.strip().startswith(f'{name}:'))
+        assert line.split('  # ', 1)[1] == descriptor.description, name
 
 
 def test_pose_target_moves_the_end_effector_there(graph):
