@@ -40,7 +40,7 @@ from taksie_policy.core import EXECUTIONS, PolicyRunner, PolicyStep, SafetyConfi
 from taksie_policy.model import load_policy
 from taksie_sim_bridge.core import POSE_CONTROLS, Bridge, BridgeConfig, Mode
 from taksie_sim_bridge.impedance import ImpedanceGains
-from taksie_sim_bridge.world import CameraSpec
+from taksie_sim_bridge.world import CameraSpec, WristCameraSpec
 
 from .report import rate_cell, table, wilson
 
@@ -131,7 +131,9 @@ def rollout(s: Setup, demo: episodes.Episode, keyframes: np.ndarray | None) -> d
                 target, tquat, grip, _ = safe_target(demo.actions[t], pos, quat, s.safety, reference)
                 reference = (target, tquat) if s.integrate else None
             else:
-                cmd = s.policy.step(frame, pos, quat, goal=goal, arm_q=world.arm_q(), width=world.gripper_width())
+                wrist = world.render_wrist() if s.policy.uses_wrist else None
+                cmd = s.policy.step(frame, pos, quat, goal=goal, arm_q=world.arm_q(), width=world.gripper_width(),
+                                    wrist=wrist)
                 target, tquat, grip = cmd.position, cmd.orientation, cmd.gripper
         except UnsafeAction:  # as the node: hold where the arm is and start over
             refused += 1
@@ -204,7 +206,10 @@ def _init_worker(args) -> None:
     if args.goals != 'replay':
         runner = PolicyRunner(load_policy(args.policy), execution=args.execution, samples=args.samples)
         policy = PolicyStep(runner, safety, chain=args.integrate)
+    wrist = policy.runner.model.config.wrist_size if policy is not None else 0
     bridge = Bridge(BridgeConfig(camera=CameraSpec(width=args.camera, height=args.camera),
+                                 wrist_camera=WristCameraSpec(width=args.wrist_camera, height=args.wrist_camera),
+                                 wrist_camera_enabled=bool(wrist),
                                  pose_control=args.pose_control, gains=ImpedanceGains(stiffness=args.stiffness)))
     evaluator = (ProgressEvaluator(encoder, EvaluatorConfig(lam=args.lam, control_rate=CONTROL_RATE))
                  if encoder is not None else None)
@@ -244,7 +249,9 @@ def main(argv=None) -> int:
     ap.add_argument('--tasks', default='', help='comma-separated task names (default: all)')
     ap.add_argument('--per-task', type=int, default=4, help='demos per task (0: all)')
     ap.add_argument('--steps', type=int, default=360)
-    ap.add_argument('--camera', type=int, default=96)
+    ap.add_argument('--camera', type=int, default=96, help='static camera size (px), as the demos were recorded')
+    ap.add_argument('--wrist-camera', type=int, default=WristCameraSpec.width,
+                    help='hand camera size (px), as the demos were recorded (rendered for policies that read it)')
     ap.add_argument('--workers', type=int, default=1, help='processes, one core each')
     ap.add_argument('--max-step', type=float, default=SafetyConfig.max_step,
                     help='translation cap per control step (m), as the policy node\'s max_step')

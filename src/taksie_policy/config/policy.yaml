@@ -12,6 +12,7 @@ policy:
     workspace_max: [0.8, 0.6, 0.35]
     text_encoder: ""  # language checkpoints: CLIP directory; empty for MiniLM
     image_topic: "/camera/color/image_raw"
+    wrist_image_topic: "/wrist_camera/color/image_raw"  # hand camera, for checkpoints that read it
     frame_id: "base"
     seed: 0
     threads: 1  # torch CPU threads (0: torch's default)

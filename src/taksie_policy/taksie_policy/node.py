@@ -48,6 +48,7 @@ PARAMETERS = {
     'workspace_max': (list(_SAFE.workspace_max), text_param('workspace box maximum x y z (m, base frame)')),
     'text_encoder': ('', text_param('language checkpoints: CLIP text encoder dir; empty for MiniLM')),
     'image_topic': (c.CAMERA_IMAGE.topic, text_param('camera image topic')),
+    'wrist_image_topic': (c.WRIST_IMAGE.topic, text_param('hand camera image topic (checkpoints that read it)')),
     'frame_id': ('base', text_param('frame of the commands')),
     'seed': (0, int_param(0, 2 ** 31 - 1, 'seed of the sampling noise')),
     'threads': (1, int_param(0, 256, 'torch CPU threads; 0 keeps torch\'s default. More threads than '
@@ -76,12 +77,18 @@ class PolicyNode(Node):
         self.mode, self.rate, self.timeout, self.frame_id = (p['command_mode'], p['control_rate'],
                                                              p['input_timeout'], p['frame_id'])
         self.policy = PolicyStep(self.runner, self.safety, chain=self.mode == 'pose')
+        trained_at = self.runner.model.config.control_rate
+        if abs(self.rate - trained_at) > 1e-6:
+            raise ValueError(f'control_rate: {self.rate} Hz, but {p["checkpoint"]} was trained on actions '
+                             f'labelled at {trained_at} Hz (each action is one step\'s motion)')
         self.frame = self.goal = self.instruction = self.instruction_embedding = self.pose = None
-        self.arm_q = self.width = None
+        self.arm_q = self.width = self.wrist = None
         self.uses_state = bool(self.runner.model.config.state_dim)
         self.seen = {'camera': None, 'joint_states': None, 'pose': None}  # receive times (s)
         if self.uses_state:
             self.seen['gripper_state'] = None
+        if self.policy.uses_wrist:
+            self.seen['wrist_camera'] = None
         self.estop = False
         self.streaming = False
         self.gripper = None  # last gripper command sent (+1 / -1)
@@ -94,6 +101,9 @@ class PolicyNode(Node):
         self.pub_gripper = self.create_publisher(Float64, c.GRIPPER_WIDTH.topic, profile(c.GRIPPER_WIDTH))
         self.create_subscription(Image, p['image_topic'], self._on_frame,
                                  QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT))
+        if self.policy.uses_wrist:
+            self.create_subscription(Image, p['wrist_image_topic'], self._on_wrist,
+                                     QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT))
         self.create_subscription(JointState, c.JOINT_STATES.topic, self._on_joints, profile(c.JOINT_STATES))
         self.create_subscription(PoseStamped, c.CURRENT_POSE.topic, self._on_pose, profile(c.CURRENT_POSE))
         self.create_subscription(JointState, c.GRIPPER_JOINT_STATES.topic, self._on_gripper,
@@ -118,6 +128,14 @@ class PolicyNode(Node):
             self.get_logger().error(f'camera frame rejected: {err}', throttle_duration_sec=1.0)
             return
         self.seen['camera'] = self.now()
+
+    def _on_wrist(self, msg: Image) -> None:
+        try:
+            self.wrist = convert.image_to_rgb(msg)
+        except convert.ImageError as err:
+            self.get_logger().error(f'hand camera frame rejected: {err}', throttle_duration_sec=1.0)
+            return
+        self.seen['wrist_camera'] = self.now()
 
     def _positions(self, msg: JointState, what: str) -> np.ndarray | None:
         """The message's positions, or None (logged) when empty or not finite."""
@@ -224,7 +242,8 @@ class PolicyNode(Node):
         text = self.instruction_embedding if self.language else None
         pos, quat = self.pose
         try:
-            cmd = self.policy.step(self.frame, pos, quat, goal=goal, text=text, arm_q=self.arm_q, width=self.width)
+            cmd = self.policy.step(self.frame, pos, quat, goal=goal, text=text, arm_q=self.arm_q, width=self.width,
+                                   wrist=self.wrist)
         except UnsafeAction as err:
             self.stats['refused'] += 1
             self.get_logger().error(f'unsafe model output refused: {err}', throttle_duration_sec=1.0)

@@ -64,7 +64,7 @@ class Demos:
     actions: list  # per episode float32 (T', 7), extended
     text: list  # per episode (text_dim,) pooled instruction embedding, or None
     states: list  # per episode float32 (T', STATE_DIM) robot state, extended
-    wrist: list  # per episode uint8 (T', W, W, 3) hand camera frames, extended, or None
+    wrist: list | None = None  # per episode uint8 (T', W, W, 3) hand camera frames, extended
 
     @property
     def lengths(self) -> list:

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 import torch
 
-from taksie_policy.core import ChunkBuffer, PolicyRunner
+from taksie_policy.core import EXECUTIONS, ChunkBuffer, PolicyRunner, PolicyStep
 from taksie_policy.model import (PolicyConfig, build_policy, diffusion_loss, images_to_input, load_policy,
                                  save_policy, training_scheduler)
 
@@ -127,3 +127,63 @@ def test_runner_averages_over_its_own_steps(tiny_config):
     assert len(runner.buffer._chunks) == 2
     runner.reset()
     assert runner.buffer.action(runner.step) is None
+
+
+def test_a_reset_starts_the_gripper_from_the_state_it_is_given():
+    buf = ChunkBuffer(1)
+    buf.add(0, np.array([[0, 0, 0, 0, 0, 0, -1.0]]))
+    assert buf.action(0)[6] == -1.0  # closed, left over from the last rollout
+    buf.clear(gripper=1.0)
+    buf.add(1, np.array([[0, 0, 0, 0, 0, 0, -0.3]]))
+    assert buf.action(1)[6] == 1.0  # open again: -0.3 is inside the hysteresis
+    buf.clear(gripper=-1.0)
+    buf.add(2, np.array([[0, 0, 0, 0, 0, 0, 0.3]]))
+    assert buf.action(2)[6] == -1.0  # a block in the hand: closed from the start
+
+
+@pytest.mark.parametrize('execution', EXECUTIONS)
+def test_every_execution_runs_and_open_loop_predicts_once_per_chunk(tiny_config, execution):
+    runner = PolicyRunner(build_policy(tiny_config), execution=execution, samples=3)
+    calls = []
+    predict = runner.predict
+    runner.predict = lambda *a: calls.append(1) or predict(*a)
+    for _ in range(2 * tiny_config.chunk):
+        assert runner.act(FRAMES[0], FRAMES[1]).shape == (7,)
+    assert len(calls) == (2 if execution == 'open_loop' else 2 * tiny_config.chunk)
+    with pytest.raises(ValueError, match='execution'):
+        PolicyRunner(build_policy(tiny_config), execution='sometimes')
+
+
+def small_steps(config):
+    """A model whose sampled actions are millimetres, as trained ones are."""
+    model = build_policy(config)
+    model.set_statistics(np.random.default_rng(1).normal(0, 0.001, (100, 7)))
+    return model
+
+
+def test_policy_step_chains_targets_and_a_hold_starts_over(tiny_config):
+    step = PolicyStep(PolicyRunner(small_steps(tiny_config)))
+    pos, quat = np.array([0.4, 0.0, 0.2]), np.array([1.0, 0.0, 0.0, 0.0])
+    first = step.step(FRAMES[0], pos, quat, goal=FRAMES[1])
+    assert step.reference is not None and np.allclose(step.reference[0], first.position)
+    assert len(step.runner.buffer._chunks) == 1
+    step.hold(width=0.045)  # a block in the hand reads closed
+    assert step.reference is None and len(step.runner.buffer._chunks) == 0
+    assert step.runner.buffer._gripper == -1.0
+    twist = PolicyStep(PolicyRunner(small_steps(tiny_config)), chain=False)
+    twist.step(FRAMES[0], pos, quat, goal=FRAMES[1])
+    assert twist.reference is None  # twists move the measured pose, Servo integrates
+
+
+def test_the_wrist_input_is_its_own_encoder_and_round_trips(tiny_config, tmp_path):
+    config = PolicyConfig(**{**TINY, 'wrist_size': 8, 'state_dim': 0})
+    model = build_policy(config)
+    x, w = torch.rand(2, 3, 16, 16), torch.rand(2, 3, 8, 8)
+    with pytest.raises(ValueError, match='wrist image'):
+        model.encode(x, x)
+    assert not torch.equal(model.encode(x, x, wrist=w), model.encode(x, x, wrist=torch.zeros_like(w)))
+    save_policy(tmp_path, model)
+    back = load_policy(tmp_path)
+    assert back.config.wrist_size == 8 and torch.equal(back.encode(x, x, wrist=w), model.encode(x, x, wrist=w))
+    runner = PolicyRunner(back)
+    assert runner.act(FRAMES[0], FRAMES[1], wrist=np.zeros((96, 96, 3), np.uint8)).shape == (7,)

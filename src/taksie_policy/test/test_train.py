@@ -12,13 +12,14 @@ from taksie_policy.train import Demos, TrainConfig, train
 from conftest import TINY
 
 
-def demos(n, seed):
+def demos(n, seed, wrist=0):
     rng = np.random.default_rng(seed)
     frames = [rng.integers(0, 256, (30, 16, 16, 3), dtype=np.uint8) for _ in range(n)]
     actions = [np.concatenate([rng.normal(0, 0.005, (30, 6)), np.ones((30, 1))], 1).astype(np.float32)
                for _ in range(n)]
     states = [rng.normal(0.3, 0.1, (30, 8)).astype(np.float32) for _ in range(n)]
-    return Demos(frames, actions, [None] * n, states)
+    hand = [rng.integers(0, 256, (30, wrist, wrist, 3), dtype=np.uint8) for _ in range(n)] if wrist else None
+    return Demos(frames, actions, [None] * n, states, hand)
 
 
 def test_trains_keeps_ema_and_statistics_and_resumes(tmp_path):
@@ -50,3 +51,11 @@ def test_trains_keeps_ema_and_statistics_and_resumes(tmp_path):
 def test_bad_training_options_are_named(bad):
     with pytest.raises(ValueError, match=next(iter(bad))):
         TrainConfig(**bad)
+
+
+def test_trains_with_the_hand_camera(tmp_path):
+    pcfg, window = PolicyConfig(**TINY, state_dim=8, wrist_size=8), WindowConfig(chunk=4)
+    cfg = TrainConfig(steps=4, batch=8, val_every=2, val_windows=16, checkpoint_every=2)
+    out = train(demos(3, 0, wrist=8), demos(1, 1, wrist=8), cfg, pcfg, window, tmp_path, progress=False)
+    assert out['step'] == 4 and np.isfinite(out['val'])
+    assert load_policy(tmp_path).config.wrist_size == 8
