@@ -3,8 +3,9 @@
 Each episode is extended by `k_delta` copies of its final frame whose actions hold still with the
 final gripper command (ALGORITHM.md: "repeat the final state k_delta times"), so the policy learns
 to stop at its goal. A sample is a start frame `i`, a window `k` in [k_min, k_max], the goal frame
-`min(i + k, T' - 1)` of the extended episode (length T'), and the action chunk `a[i : i + chunk]`,
-padded past the end with the holding action.
+`min(i + k, T' - 1)` of the extended episode (length T') or, for a share `final_share` of the
+samples, its final frame, and the action chunk `a[i : i + chunk]`, padded past the end with the
+holding action.
 """
 from __future__ import annotations
 
@@ -23,8 +24,13 @@ class WindowConfig:
     k_max: int = 64
     k_delta: int = 4
     chunk: int = 4
+    # Share of windows whose goal is the demo's final frame, however far: the final-goal case
+    # (gt_final, and a subgoal far ahead) is then in the training distribution.
+    final_share: float = 0.25
 
     def __post_init__(self) -> None:
+        if not 0.0 <= self.final_share <= 1.0:
+            raise ValueError(f'final_share: must lie in [0, 1], got {self.final_share}')
         if not 1 <= self.k_min <= self.k_max:
             raise ValueError(f'k_min, k_max: need 1 <= k_min <= k_max, got {self.k_min}, {self.k_max}')
         if self.k_delta < 0:
@@ -69,6 +75,8 @@ def sample_windows(lengths: list[int], n: int, cfg: WindowConfig, rng: np.random
     start = (rng.random(n) * lengths[ep]).astype(np.int64)
     k = rng.integers(cfg.k_min, cfg.k_max + 1, size=n)
     goal = np.minimum(start + k, lengths[ep] - 1)
+    final = rng.random(n) < cfg.final_share
+    goal[final] = lengths[ep][final] - 1
     return np.stack([ep, start, goal], axis=1)
 
 

@@ -221,6 +221,7 @@ def main(argv=None) -> int:
     ap.add_argument('--size', type=int, default=64, help='image size (px)')
     ap.add_argument('--channels', type=int_tuple, default=PolicyConfig.channels,
                     help='encoder channels, one stride-2 level each, comma-separated (default %(default)s)')
+    ap.add_argument('--chunk', type=int, default=PolicyConfig.chunk, help='actions predicted per step')
     ap.add_argument('--wrist', type=int, default=0, metavar='PX',
                     help='also read the hand camera at this size (px); 0: the static camera only')
     ap.add_argument('--no-state', action='store_true',
@@ -232,6 +233,8 @@ def main(argv=None) -> int:
     ap.add_argument('--k-min', type=int, default=WindowConfig.k_min)
     ap.add_argument('--k-max', type=int, default=WindowConfig.k_max)
     ap.add_argument('--k-delta', type=int, default=WindowConfig.k_delta)
+    ap.add_argument('--final-share', type=float, default=WindowConfig.final_share,
+                    help='share of windows whose goal is the demo\'s final frame (default %(default)s)')
     ap.add_argument('--val-every', type=int, default=TrainConfig.val_every)
     ap.add_argument('--checkpoint-every', type=int, default=TrainConfig.checkpoint_every)
     ap.add_argument('--device', choices=DEVICES, default='auto', help='where to train (auto: CUDA if present)')
@@ -241,9 +244,10 @@ def main(argv=None) -> int:
         cfg = TrainConfig(steps=args.steps, batch=args.batch, lr=args.lr, seed=args.seed,
                           val_every=args.val_every, checkpoint_every=args.checkpoint_every)
         pcfg = PolicyConfig(goal=args.goal, image_size=args.size, channels=args.channels,
-                            state_dim=0 if args.no_state else STATE_DIM, wrist_size=args.wrist,
+                            state_dim=0 if args.no_state else STATE_DIM, wrist_size=args.wrist, chunk=args.chunk,
                             control_rate=args.rate)
-        window = WindowConfig(k_min=args.k_min, k_max=args.k_max, k_delta=args.k_delta, chunk=pcfg.chunk)
+        window = WindowConfig(k_min=args.k_min, k_max=args.k_max, k_delta=args.k_delta, chunk=pcfg.chunk,
+                              final_share=args.final_share)
         device = resolve_device(args.device)
         train_eps, val_eps = episodes.from_arguments(args, log=lambda m: print(m, file=sys.stderr))
     except (episodes.EpisodeError, ValueError, OSError) as err:

@@ -73,7 +73,7 @@ def test_episodes_are_extended_with_holding_actions():
 
 
 def test_windows_respect_k_range_and_episode_ends():
-    cfg = WindowConfig(k_min=8, k_max=20)
+    cfg = WindowConfig(k_min=8, k_max=20, final_share=0.0)
     rows = sample_windows([30, 100], 2000, cfg, np.random.default_rng(0))
     lengths = np.array([30, 100])[rows[:, 0]]
     k = rows[:, 2] - rows[:, 1]
@@ -81,6 +81,16 @@ def test_windows_respect_k_range_and_episode_ends():
     assert (k[rows[:, 2] < lengths - 1] >= 8).all()
     with pytest.raises(ValueError, match='k_min'):
         WindowConfig(k_min=9, k_max=8)
+    with pytest.raises(ValueError, match='final_share'):
+        WindowConfig(final_share=1.5)
+
+
+def test_a_share_of_windows_aims_at_the_final_frame_however_far():
+    cfg = WindowConfig(k_min=8, k_max=20, final_share=0.25)
+    rows = sample_windows([200], 4000, cfg, np.random.default_rng(0))
+    final = rows[:, 2] == 199
+    assert 0.2 < final.mean() < 0.35
+    assert (rows[final, 2] - rows[final, 1]).max() > 100  # far beyond k_max
 
 
 def test_observation_and_goal_get_the_same_augmentation():
