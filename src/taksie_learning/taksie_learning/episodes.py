@@ -294,31 +294,67 @@ def find_bags(root: Path) -> list:
     return sorted(p.parent for p in root.rglob('metadata.yaml'))
 
 
-def load_all(root: Path, topics: EpisodeTopics = EpisodeTopics(), *, rate: float = 15.0,
-             cache: Path | None = CACHE, skip_bad: bool = True, log=print) -> list:
-    """Episodes of every bag under root; a bag that cannot be read is reported and skipped."""
-    episodes = []
-    for bag in find_bags(root):
+def _warm(job: tuple) -> str | None:
+    """Decode one bag into the cache (a worker's job); the error text, or None."""
+    bag, topics, rate, cache = job
+    try:
+        load(bag, topics, rate=rate, cache=cache)
+    except (EpisodeError, BagError) as err:
+        return f'skipping {bag}: {err}'
+    return None
+
+
+def iter_all(root: Path, topics: EpisodeTopics = EpisodeTopics(), *, rate: float = 15.0,
+             cache: Path | None = CACHE, skip_bad: bool = True, log=print, workers: int = 1):
+    """Episodes of every bag under root, one at a time; a bag that cannot be read is reported and
+    skipped. With ``workers`` > 1 the bags not yet cached are decoded into the cache by that many
+    processes first."""
+    bags = find_bags(root)
+    if workers > 1 and cache is not None:
+        import multiprocessing
+        with multiprocessing.get_context('spawn').Pool(workers) as pool:
+            for message in pool.imap_unordered(_warm, [(b, topics, rate, cache) for b in bags]):
+                if message:
+                    log(message)
+    for bag in bags:
         try:
-            episodes.append(load(bag, topics, rate=rate, cache=cache))
+            yield load(bag, topics, rate=rate, cache=cache)
         except (EpisodeError, BagError) as err:
             if not skip_bad:
                 raise
             log(f'skipping {bag}: {err}')
-    return episodes
+
+
+def load_all(root: Path, topics: EpisodeTopics = EpisodeTopics(), *, rate: float = 15.0,
+             cache: Path | None = CACHE, skip_bad: bool = True, log=print, workers: int = 1) -> list:
+    """Episodes of every bag under root; a bag that cannot be read is reported and skipped."""
+    return list(iter_all(root, topics, rate=rate, cache=cache, skip_bad=skip_bad, log=log, workers=workers))
+
+
+def _hash(name: str) -> str:
+    return hashlib.sha1(name.encode()).hexdigest()
+
+
+def is_held_out(name: str, val_fraction: float) -> bool:
+    """Whether the episode ``name`` is on the held-out side of the name-hash split."""
+    return int(_hash(name)[:8], 16) / 16**8 < val_fraction
 
 
 def split(episodes: list, val_fraction: float = 0.1) -> tuple:
     """(train, held out) by a hash of each episode's name: stable across runs and machines, and
     an episode never changes sides when others are added."""
+    train, held = split_named([(e.name, e) for e in episodes], val_fraction)
+    return train, held
+
+
+def split_named(items: list, val_fraction: float) -> tuple:
+    """:func:`split` of ``(name, item)`` pairs: (train items, held-out items)."""
     if not 0.0 <= val_fraction < 1.0:
         raise ValueError(f'val_fraction = {val_fraction} must lie in [0, 1)')
-    held = [e for e in episodes
-            if int(hashlib.sha1(e.name.encode()).hexdigest()[:8], 16) / 16**8 < val_fraction]
-    if val_fraction > 0 and not held and len(episodes) > 1:
-        held = [max(episodes, key=lambda e: hashlib.sha1(e.name.encode()).hexdigest())]
-    names = {e.name for e in held}
-    return [e for e in episodes if e.name not in names], held
+    held = {n for n, _ in items if is_held_out(n, val_fraction)}
+    if val_fraction > 0 and not held and len(items) > 1:
+        held = {max((n for n, _ in items), key=_hash)}
+    return [i for n, i in items if n not in held], [i for n, i in items if n in held]
 
 
 def add_arguments(parser) -> None:
@@ -332,12 +368,19 @@ def add_arguments(parser) -> None:
     parser.add_argument('--val-fraction', type=float, default=0.1,
                         help='share of the episodes held out (by a hash of their names)')
     parser.add_argument('--no-cache', action='store_true', help='decode the bags without the cache')
+    parser.add_argument('--decode-workers', type=int, default=2,
+                        help='processes that decode bags not yet in the cache (default %(default)s)')
 
 
-def from_arguments(args, *, log=print) -> tuple:
-    """(train, held out) episodes as the shared options ask; raises EpisodeError when none load."""
-    eps = load_all(args.bags, EpisodeTopics.parse(args.topic), rate=args.rate,
-                   cache=None if args.no_cache else CACHE, log=log)
-    if not eps:
+def from_arguments(args, *, log=print, transform=None) -> tuple:
+    """(train, held out) episodes as the shared options ask, each passed through ``transform``
+    as it is loaded (so that only what a training keeps stays in memory); raises EpisodeError
+    when none load."""
+    if args.decode_workers < 1:
+        raise ValueError(f'--decode-workers must be at least 1, got {args.decode_workers}')
+    items = [(ep.name, transform(ep) if transform else ep)
+             for ep in iter_all(args.bags, EpisodeTopics.parse(args.topic), rate=args.rate,
+                                cache=None if args.no_cache else CACHE, log=log, workers=args.decode_workers)]
+    if not items:
         raise EpisodeError(f'no readable demonstration bags under {args.bags}')
-    return split(eps, args.val_fraction)
+    return split_named(items, args.val_fraction)

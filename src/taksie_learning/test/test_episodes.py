@@ -142,3 +142,21 @@ def test_load_all_skips_and_reports_unreadable_bags(tmp_path):
     eps = episodes.load_all(tmp_path / 'bags', cache=None, log=messages.append)
     assert [e.name for e in eps] == ['good']
     assert len(messages) == 1 and 'bad' in messages[0]
+
+
+def test_workers_decode_into_the_cache_and_a_transform_keeps_the_split(tmp_path, monkeypatch):
+    for i in range(5):
+        write_bag(tmp_path / 'bags' / f'demo{i}')
+    write_bag(tmp_path / 'bags' / 'bad', instruction=False)
+    messages = []
+    eps = episodes.load_all(tmp_path / 'bags', cache=tmp_path / 'cache', log=messages.append, workers=2)
+    assert len(eps) == 5 and len(list((tmp_path / 'cache').glob('*.npz'))) == 5
+    assert any('bad' in m for m in messages)
+    monkeypatch.setattr(episodes, 'decode', no_decode)  # every good bag is in the cache now
+    monkeypatch.setattr(episodes, 'CACHE', tmp_path / 'cache')
+
+    class Args:
+        bags, topic, rate, no_cache, val_fraction, decode_workers = tmp_path / 'bags', [], 15.0, False, 0.4, 1
+    train, held = episodes.from_arguments(Args, log=lambda m: None, transform=lambda ep: ep.name)
+    ref_train, ref_held = episodes.split(eps, 0.4)
+    assert train == [e.name for e in ref_train] and held == [e.name for e in ref_held] and held

@@ -71,23 +71,26 @@ class Demos:
         return [len(f) for f in self.frames]
 
 
-def prepare(eps: list, size: int, window: WindowConfig, text=None, wrist_size: int = 0) -> Demos:
-    frames, actions, texts, states, wrists = [], [], [], [], []
-    pooled = text.pooled([ep.instruction for ep in eps]).numpy() if text is not None and eps else None
-    for i, ep in enumerate(eps):
-        f, a = extend(resize_frames(ep.frames, size), ep.actions, window.k_delta)
-        state = robot_state(ep.joints[:, :7], ep.gripper)
-        frames.append(f)
-        actions.append(a)
-        states.append(np.concatenate([state, np.repeat(state[-1:], window.k_delta, axis=0)]))
-        texts.append(pooled[i] if pooled is not None else None)
-        if wrist_size:
-            if ep.wrist is None:
-                raise episodes.EpisodeError(f'{ep.name}: the policy reads the hand camera, the bag has none')
-            wrists.append(extend(resize_frames(ep.wrist, wrist_size), ep.actions, window.k_delta)[0])
-        else:
-            wrists.append(None)
-    return Demos(frames, actions, texts, states, wrists)
+def prepare_episode(ep, size: int, window: WindowConfig, wrist_size: int = 0) -> dict:
+    """What training keeps of one episode: frames at the model's sizes, extended by k_delta."""
+    frames, actions = extend(resize_frames(ep.frames, size), ep.actions, window.k_delta)
+    state = robot_state(ep.joints[:, :7], ep.gripper)
+    wrist = None
+    if wrist_size:
+        if ep.wrist is None:
+            raise episodes.EpisodeError(f'{ep.name}: the policy reads the hand camera, the bag has none')
+        wrist = extend(resize_frames(ep.wrist, wrist_size), ep.actions, window.k_delta)[0]
+    return {'frames': frames, 'actions': actions, 'wrist': wrist, 'instruction': ep.instruction,
+            'states': np.concatenate([state, np.repeat(state[-1:], window.k_delta, axis=0)])}
+
+
+def collect(items: list, text=None) -> Demos:
+    """:class:`Demos` from :func:`prepare_episode` outputs; ``text`` pools the instructions."""
+    pooled = text.pooled([it['instruction'] for it in items]).numpy() if text is not None and items else None
+    wrist = [it['wrist'] for it in items]
+    return Demos([it['frames'] for it in items], [it['actions'] for it in items],
+                 [pooled[i] if pooled is not None else None for i in range(len(items))],
+                 [it['states'] for it in items], None if all(w is None for w in wrist) else wrist)
 
 
 def batch(model, demos: Demos, rows: np.ndarray, window: WindowConfig, gen: torch.Generator | None):
@@ -249,18 +252,17 @@ def main(argv=None) -> int:
         window = WindowConfig(k_min=args.k_min, k_max=args.k_max, k_delta=args.k_delta, chunk=pcfg.chunk,
                               final_share=args.final_share)
         device = resolve_device(args.device)
-        train_eps, val_eps = episodes.from_arguments(args, log=lambda m: print(m, file=sys.stderr))
+        train_items, val_items = episodes.from_arguments(
+            args, log=lambda m: print(m, file=sys.stderr),
+            transform=lambda ep: prepare_episode(ep, args.size, window, args.wrist))
     except (episodes.EpisodeError, ValueError, OSError) as err:
         ap.exit(1, f'train: error: {err}\n')
     text = None
     if args.goal == 'language':
         from taksie_learning.text import MiniLMText
         text = MiniLMText()
-    try:
-        demos = prepare(train_eps, args.size, window, text, args.wrist)
-        held_out = prepare(val_eps, args.size, window, text, args.wrist) if val_eps else None
-    except episodes.EpisodeError as err:
-        ap.exit(1, f'train: error: {err}\n')
+    demos = collect(train_items, text)
+    held_out = collect(val_items, text) if val_items else None
     try:
         metrics = train(demos, held_out, cfg, pcfg, window, args.out, progress=not args.no_progress, device=device)
     except CheckpointError as err:
