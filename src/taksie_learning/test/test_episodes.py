@@ -1,5 +1,7 @@
 """Episodes from real rosbag2 files written here (rclpy serialization, rosbags storage)."""
 
+import shutil
+
 import numpy as np
 import pytest
 from conftest import write_demo_bag
@@ -152,7 +154,8 @@ def test_workers_decode_into_the_cache_and_a_transform_keeps_the_split(tmp_path,
     eps = episodes.load_all(tmp_path / 'bags', cache=tmp_path / 'cache', log=messages.append, workers=2)
     assert len(eps) == 5 and len(list((tmp_path / 'cache').glob('*.npz'))) == 5
     assert any('bad' in m for m in messages)
-    monkeypatch.setattr(episodes, 'decode', no_decode)  # every good bag is in the cache now
+    shutil.rmtree(tmp_path / 'bags' / 'bad')
+    monkeypatch.setattr(episodes, 'decode', no_decode)  # every bag is in the cache now
     monkeypatch.setattr(episodes, 'CACHE', tmp_path / 'cache')
 
     class Args:
