@@ -304,6 +304,16 @@ def _warm(job: tuple) -> str | None:
     return None
 
 
+def warm_cache(bags: list, topics: EpisodeTopics = EpisodeTopics(), *, rate: float = 15.0,
+               cache: Path = CACHE, log=print, workers: int = 2) -> None:
+    """Decode the ``bags`` not yet in the cache, ``workers`` processes at a time."""
+    import multiprocessing
+    with multiprocessing.get_context('spawn').Pool(workers) as pool:
+        for message in pool.imap_unordered(_warm, [(b, topics, rate, cache) for b in bags]):
+            if message:
+                log(message)
+
+
 def iter_all(root: Path, topics: EpisodeTopics = EpisodeTopics(), *, rate: float = 15.0,
              cache: Path | None = CACHE, skip_bad: bool = True, log=print, workers: int = 1):
     """Episodes of every bag under root, one at a time; a bag that cannot be read is reported and
@@ -311,11 +321,7 @@ def iter_all(root: Path, topics: EpisodeTopics = EpisodeTopics(), *, rate: float
     processes first."""
     bags = find_bags(root)
     if workers > 1 and cache is not None:
-        import multiprocessing
-        with multiprocessing.get_context('spawn').Pool(workers) as pool:
-            for message in pool.imap_unordered(_warm, [(b, topics, rate, cache) for b in bags]):
-                if message:
-                    log(message)
+        warm_cache(bags, topics, rate=rate, cache=cache, log=log, workers=workers)
     for bag in bags:
         try:
             yield load(bag, topics, rate=rate, cache=cache)
