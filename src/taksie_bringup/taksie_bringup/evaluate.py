@@ -37,7 +37,7 @@ from pathlib import Path
 import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
-from geometry_msgs.msg import PoseStamped
+from geometry_msgs.msg import PoseStamped, TwistStamped
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import Image
@@ -147,6 +147,8 @@ class Experimenter(DemoClient):
         self.create_subscription(DiagnosticArray, c.DIAGNOSTICS.topic, self._on_diagnostics,
                                  profile(c.DIAGNOSTICS))
         self.pub_estop = self.create_publisher(Bool, c.ESTOP.topic, profile(c.ESTOP))
+        self.pub_servo = self.create_publisher(TwistStamped, c.SERVO_TWIST.topic, profile(c.SERVO_TWIST))
+        self.pub_width = self.create_publisher(Float64, c.GRIPPER_WIDTH.topic, profile(c.GRIPPER_WIDTH))
         self.pub_subgoal = self.create_publisher(Image, c.SUBGOAL.topic, profile(c.SUBGOAL))
         self.pub_info = self.create_publisher(String, c.SUBGOAL_INFO.topic, profile(c.SUBGOAL_INFO))
         self.create_subscription(String, c.SUBGOAL_INFO.topic, self._on_info, profile(c.SUBGOAL_INFO))
@@ -184,6 +186,13 @@ class Experimenter(DemoClient):
 
     def estop(self, engaged: bool) -> None:
         self.pub_estop.publish(Bool(data=engaged))
+
+    def set_up(self, command, now: float) -> None:
+        """A scripted operator's command straight to the arm (Servo twist, gripper width): the
+        set-up of a task's precondition, as the demonstrator made it before recording."""
+        self.pub_width.publish(Float64(data=float(command.gripper)))
+        if command.enable:
+            self.pub_servo.publish(convert.twist_stamped(command.linear, command.angular, now, 'base'))
 
 
 class RolloutRecorder:
@@ -271,8 +280,8 @@ def run_rollout(driver: Driver, ex: Experimenter, method: Method, rollout: Rollo
                 steps: int, record: Path | None = None) -> dict:
     """A single task from the scene of its demo."""
     _quiet(driver, ex)
-    if start_scene(driver, rollout.task, rollout.seed) is None:
-        return {'task': rollout.task, 'seed': rollout.seed, 'success': False, 'reason': 'cannot arrange'}
+    if start_scene(driver, rollout.task, rollout.seed, setup=ex.set_up) is None:
+        return {'task': rollout.task, 'seed': rollout.seed, 'success': False, 'reason': 'cannot set up the scene'}
     _recover(driver, ex)
     goals = None
     if method.goals in ('keyframes', 'final'):

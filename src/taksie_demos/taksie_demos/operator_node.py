@@ -29,13 +29,14 @@ from taksie_common import convert, tasks
 from taksie_common.qos import profile
 from taksie_common.scene_state import SceneState
 
-from .operator import STYLES, Operator, Style, arrange
+from .operator import PRELUDE_TASKS, STYLES, Operator, Style, arrange
 from .teleop import TELEOP_ENABLE, TELEOP_GRIPPER, TELEOP_TWIST
 
 CONTROL_RATE = 15.0  # Hz: the operator's hand updates the device this often
 SETTLE = 0.5  # s of sim time after the operator lets go, before success is read
 SETTLE_START = 0.2  # s of sim time after the scene is set, before the demonstration starts
 STEP_BUDGET = 400  # control steps a demonstration may take (CALVIN allows 360 per task)
+PRELUDE_STEPS = 450  # control steps the set-up before a recording may take (the operator's MAX_STEPS)
 
 
 def episode_seed(base: int, task: str, index: int) -> int:
@@ -114,14 +115,33 @@ class Driver:
         self.until(lambda: self.client.now() >= end, f'{seconds} s of sim time')
 
 
-def start_scene(driver: Driver, task: str, seed: int, rng: np.random.Generator | None = None):
+def run_prelude(driver: Driver, operator: Operator, send) -> bool:
+    """The operator's unrecorded set-up (the place tasks' grasp), one command every control step
+    through ``send(command, now)``; True once its demonstration proper begins."""
+    cl = driver.client
+    next_step = cl.now()
+    for _ in range(PRELUDE_STEPS):
+        if operator.phase != 'prelude':
+            return True
+        driver.until(lambda: cl.now() >= next_step, 'the next control step')
+        now = cl.now()
+        next_step = now + 1.0 / CONTROL_RATE
+        send(operator.update(cl.tcp[0], cl.tcp[1], cl.gripper_width, now), now)
+    return operator.phase != 'prelude'
+
+
+def start_scene(driver: Driver, task: str, seed: int, rng: np.random.Generator | None = None,
+                setup=None):
     """Set up the scene the demonstration of (task, seed) starts from and let it settle; the
     arranged SceneState, or None when the scene cannot be arranged for the task. ``rng`` is the
-    episode's generator after the operator's style was drawn (the default redraws it)."""
+    episode's generator after the operator's style was drawn (the default redraws it). With
+    ``setup`` (a ``send(command, now)`` as :func:`run_prelude` takes) the task's precondition is
+    set up as the demonstrator did before recording: the place tasks' block is grasped."""
     cl = driver.client
+    style = None
     if rng is None:
         rng = np.random.default_rng(seed)
-        Style.sample(rng)
+        style = Style.sample(rng)
     driver.until(lambda: cl.scene is not None and cl.tcp is not None
                  and cl.gripper_width is not None, 'the robot and the sim')
     start = arrange(task, driver.reset({'seed': int(seed)}), rng)
@@ -129,6 +149,9 @@ def start_scene(driver: Driver, task: str, seed: int, rng: np.random.Generator |
         return None
     driver.reset({'state': start.to_dict()})
     driver.sim_sleep(SETTLE_START)  # blocks are set down 2 mm high; stacks need their contacts
+    if setup is not None and style is not None and task in PRELUDE_TASKS:
+        if not run_prelude(driver, Operator(task, start, rng, style), setup):
+            return None
     return start
 
 
