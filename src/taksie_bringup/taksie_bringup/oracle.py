@@ -136,6 +136,8 @@ class OracleStep:
     """`PolicyStep`'s interface over the oracle; the start scene and the task come from the bridge
     when a rollout starts (:meth:`hold`)."""
 
+    uses_wrist = False
+
     def __init__(self, model: Oracle, bridge: Bridge, safety: SafetyConfig, seed: int = 0) -> None:
         self.model, self.bridge, self.safety = model.eval(), bridge, safety
         self.scheduler = inference_scheduler(model.head.config)
@@ -149,7 +151,7 @@ class OracleStep:
         self.reference, self.t = None, 0
         self.scene, self.task = scene_features(self.bridge.scene_state()), self.bridge.task_success()[0]
 
-    def step(self, frame, pos, quat, *, goal=None, text=None, arm_q=None, width=None) -> Command:
+    def step(self, frame, pos, quat, *, goal=None, text=None, arm_q=None, width=None, wrist=None) -> Command:
         x = torch.as_tensor(features(pos, quat, width, arm_q, self.scene, self.task))[None]
         with torch.no_grad():
             chunk = self.model.head.act(self.model.encode(x), generator=self.generator, scheduler=self.scheduler)
