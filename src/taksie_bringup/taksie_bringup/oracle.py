@@ -27,7 +27,7 @@ from taksie_common import tasks
 from taksie_common.scene_state import BLOCKS, SceneState
 from taksie_demos.operator import Style, arrange
 from taksie_learning import episodes
-from taksie_policy.core import ChunkBuffer, Command, SafetyConfig, gripper_state, safe_target
+from taksie_policy.core import EXECUTIONS, ChunkExecutor, Command, SafetyConfig, gripper_state, safe_target
 from taksie_policy.data import chunks, extend
 from taksie_policy.model import (PolicyConfig, build_policy, diffusion_loss, inference_scheduler,
                                  training_scheduler)
@@ -82,9 +82,9 @@ def features(pos, quat, width, arm_q, scene: np.ndarray, task: str) -> np.ndarra
 class Oracle(nn.Module):
     """MLP encoder of the privileged observation + the policy's diffusion head."""
 
-    def __init__(self, chunk: int = 4) -> None:
+    def __init__(self, chunk: int = 4, film: bool = False, blocks: int = 3) -> None:
         super().__init__()
-        self.head = build_policy(PolicyConfig(image_size=16, channels=(8,), chunk=chunk))
+        self.head = build_policy(PolicyConfig(image_size=16, channels=(8,), chunk=chunk, film=film, blocks=blocks))
         e = self.head.config.embed_dim
         self.encoder = nn.Sequential(nn.Linear(FEATURES, e), nn.SiLU(), nn.Linear(e, e), nn.SiLU(), nn.Linear(e, e))
         self.register_buffer('mean', torch.zeros(FEATURES))
@@ -138,26 +138,27 @@ class OracleStep:
 
     uses_wrist = False
 
-    def __init__(self, model: Oracle, bridge: Bridge, safety: SafetyConfig, seed: int = 0) -> None:
-        self.model, self.bridge, self.safety = model.eval(), bridge, safety
+    def __init__(self, model: Oracle, bridge: Bridge, safety: SafetyConfig, executor: ChunkExecutor,
+                 seed: int = 0) -> None:
+        self.model, self.bridge, self.safety, self.executor = model.eval(), bridge, safety, executor
         self.scheduler = inference_scheduler(model.head.config)
-        self.buffer = ChunkBuffer(model.head.config.chunk)
         self.generator = torch.Generator().manual_seed(seed)
-        self.reference, self.t = None, 0
+        self.reference = None
         self.scene = self.task = None
 
     def hold(self, width: float | None = None) -> None:
-        self.buffer.clear(None if width is None else gripper_state(width))
-        self.reference, self.t = None, 0
+        self.executor.reset(None if width is None else gripper_state(width))
+        self.reference = None
         self.scene, self.task = scene_features(self.bridge.scene_state()), self.bridge.task_success()[0]
+
+    def _predict(self, x: torch.Tensor) -> np.ndarray:
+        with torch.no_grad():
+            return self.model.head.act(self.model.encode(x), generator=self.generator,
+                                       scheduler=self.scheduler)[0].numpy()
 
     def step(self, frame, pos, quat, *, goal=None, text=None, arm_q=None, width=None, wrist=None) -> Command:
         x = torch.as_tensor(features(pos, quat, width, arm_q, self.scene, self.task))[None]
-        with torch.no_grad():
-            chunk = self.model.head.act(self.model.encode(x), generator=self.generator, scheduler=self.scheduler)
-        self.buffer.add(self.t, chunk[0].numpy())
-        action = self.buffer.action(self.t)
-        self.t += 1
+        action = self.executor.next(lambda: self._predict(x))
         target, tquat, grip, clamped = safe_target(action, pos, quat, self.safety, self.reference)
         self.reference = (target, tquat)
         return Command(target, tquat, grip, clamped)
@@ -172,6 +173,11 @@ def main(argv=None) -> int:
     ap.add_argument('--batch', type=int, default=256)
     ap.add_argument('--seed', type=int, default=0)
     ap.add_argument('--rollout-steps', type=int, default=360)
+    ap.add_argument('--film', action='store_true', help='the FiLM-conditioned head')
+    ap.add_argument('--blocks', type=int, default=3, help='residual blocks of the head')
+    ap.add_argument('--chunk', type=int, default=4, help='actions predicted per step')
+    ap.add_argument('--execution', choices=EXECUTIONS, default='average', help='as sim_check --execution')
+    ap.add_argument('--horizon', type=int, help='actions executed open-loop per chunk (default: all)')
     ap.add_argument('--out', type=Path, default=Path('out/oracle'))
     args = ap.parse_args(argv)
     torch.set_num_threads(1)
@@ -183,14 +189,15 @@ def main(argv=None) -> int:
         ap.exit(1, f'oracle: error: {err}\n')
     if not train_eps or not test_eps:
         ap.exit(1, f'oracle: error: no demonstrations under {args.bags} or {args.demos}\n')
-    model = Oracle()
+    model = Oracle(chunk=args.chunk, film=args.film, blocks=args.blocks)
     x, y = dataset(train_eps, start_scenes(train_eps), model.head.config.chunk)
     log = train(model, x, y, args.steps, args.batch, args.seed)
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / 'train_log.json').write_text(json.dumps(log) + '\n')
     bridge = Bridge(BridgeConfig(camera=CameraSpec(width=96, height=96)))
     safety = SafetyConfig()
-    setup = sim_check.Setup(bridge, 'final', OracleStep(model, bridge, safety), None, None,
+    setup = sim_check.Setup(bridge, 'final', OracleStep(model, bridge, safety,
+                                                           ChunkExecutor(args.chunk, args.execution, args.horizon)), None, None,
                             args.rollout_steps, safety, True)
     rows = []
     with (args.out / 'results.jsonl').open('w') as f:

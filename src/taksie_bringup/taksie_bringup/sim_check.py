@@ -204,7 +204,8 @@ def _init_worker(args) -> None:
     safety = SafetyConfig(max_step=args.max_step)
     policy = None
     if args.goals != 'replay':
-        runner = PolicyRunner(load_policy(args.policy), execution=args.execution, samples=args.samples)
+        runner = PolicyRunner(load_policy(args.policy), execution=args.execution, horizon=args.horizon,
+                              samples=args.samples)
         policy = PolicyStep(runner, safety, chain=args.integrate)
     wrist = policy.runner.model.config.wrist_size if policy is not None else 0
     bridge = Bridge(BridgeConfig(camera=CameraSpec(width=args.camera, height=args.camera),
@@ -257,6 +258,7 @@ def main(argv=None) -> int:
                     help='translation cap per control step (m), as the policy node\'s max_step')
     ap.add_argument('--execution', choices=EXECUTIONS, default='average',
                     help='average the buffered chunks (the node), the latest chunk only, or whole chunks open-loop')
+    ap.add_argument('--horizon', type=int, help='open_loop: actions executed per chunk (default: the chunk)')
     ap.add_argument('--samples', type=int, default=1, help='chunks sampled and averaged per prediction')
     ap.add_argument('--measured', dest='integrate', action='store_false',
                     help='apply each action to the measured pose, not to the previous target')

@@ -132,34 +132,76 @@ def safe_target(action: np.ndarray, pos: np.ndarray, quat: np.ndarray, cfg: Safe
 EXECUTIONS = ('average', 'latest', 'open_loop')
 
 
-class PolicyRunner:
-    """The model with its chunk buffer: ``act(frame, goal_or_text)`` once per control step.
+class ChunkExecutor:
+    """How predicted chunks become one action per control step.
 
-    ``execution``: ``average`` (default) predicts a chunk every step and executes the mean of every
-    buffered prediction for the step; ``latest`` executes the newest chunk's first action;
-    ``open_loop`` predicts a chunk and executes all of it before predicting again (Diffusion
-    Policy's receding horizon). ``samples`` chunks are drawn per prediction and averaged.
+    ``average`` predicts a chunk every step and executes the mean of every buffered prediction for
+    the step; ``latest`` executes the newest chunk's first action; ``open_loop`` predicts a chunk
+    and executes its first ``horizon`` actions before predicting again (Diffusion Policy's
+    receding horizon: temporally consistent motion from one sample). The gripper goes through
+    :class:`ChunkBuffer`'s hysteresis in every mode.
     """
 
-    def __init__(self, model: DiffusionPolicy, *, seed: int = 0, execution: str = 'average',
-                 samples: int = 1) -> None:
+    def __init__(self, chunk: int, execution: str = 'average', horizon: int | None = None) -> None:
         if execution not in EXECUTIONS:
             raise ValueError(f'execution: {execution!r} is not one of {EXECUTIONS}')
-        if samples < 1:
-            raise ValueError(f'samples: must be at least 1, got {samples}')
-        self.model = model.eval()
-        self.scheduler = inference_scheduler(model.config)
-        self.execution, self.samples = execution, samples
-        self.buffer = ChunkBuffer(model.config.chunk if execution == 'average' else 1)
-        self.generator = torch.Generator().manual_seed(seed)
+        self.horizon = chunk if horizon is None else horizon
+        if not 1 <= self.horizon <= chunk:
+            raise ValueError(f'horizon: must lie in [1, {chunk}] (the chunk), got {self.horizon}')
+        self.execution = execution
+        self.buffer = ChunkBuffer(chunk if execution == 'average' else 1)
         self.step = 0
         self._plan: list = []  # open_loop: the actions still to execute
 
     def reset(self, gripper: float | None = None) -> None:
-        """Forget buffered predictions (a new goal, or after a hold); ``gripper`` (+1 open, -1
-        closed) is the gripper's state now, where the next rollout starts from it."""
+        """Forget the predictions; ``gripper`` (+1 open, -1 closed) is the gripper's state now."""
         self.buffer.clear(gripper)
         self._plan = []
+
+    def next(self, predict) -> np.ndarray:
+        """The action ``(7,)`` for this step; ``predict()`` gives a new chunk ``(C, 7)`` when one
+        is needed. Advances the step counter."""
+        if self.execution == 'open_loop':
+            if not self._plan:
+                self._plan = list(predict()[:self.horizon])
+            actions = self._plan.pop(0)[None]
+        elif self.execution == 'latest':
+            actions = predict()[:1]
+        else:
+            actions = predict()
+        self.buffer.add(self.step, actions)
+        action = self.buffer.action(self.step)
+        self.step += 1
+        return action
+
+
+class PolicyRunner:
+    """The model with its chunk executor: ``act(frame, goal_or_text)`` once per control step;
+    ``execution`` and ``horizon`` as :class:`ChunkExecutor` takes them, ``samples`` chunks drawn per
+    prediction and averaged."""
+
+    def __init__(self, model: DiffusionPolicy, *, seed: int = 0, execution: str = 'average',
+                 horizon: int | None = None, samples: int = 1) -> None:
+        if samples < 1:
+            raise ValueError(f'samples: must be at least 1, got {samples}')
+        self.model = model.eval()
+        self.scheduler = inference_scheduler(model.config)
+        self.executor = ChunkExecutor(model.config.chunk, execution, horizon)
+        self.samples = samples
+        self.generator = torch.Generator().manual_seed(seed)
+
+    @property
+    def step(self) -> int:
+        return self.executor.step
+
+    @property
+    def buffer(self) -> ChunkBuffer:
+        return self.executor.buffer
+
+    def reset(self, gripper: float | None = None) -> None:
+        """Forget buffered predictions (a new goal, or after a hold); ``gripper`` (+1 open, -1
+        closed) is the gripper's state now, where the next rollout starts from it."""
+        self.executor.reset(gripper)
 
     def prepare(self, image: np.ndarray, size: int | None = None) -> torch.Tensor:
         return images_to_input(resize_frames(np.asarray(image)[None], size or self.model.config.image_size))
@@ -181,18 +223,7 @@ class PolicyRunner:
         """The action ``(7,)`` for this step; advances the step counter. ``state`` is the robot
         state (:func:`taksie_policy.data.robot_state`) for models with a state input, ``wrist``
         the hand camera's frame for models with a wrist input."""
-        if self.execution == 'open_loop':
-            if not self._plan:
-                self._plan = list(self.predict(frame, goal, text, state, wrist))
-            actions = self._plan.pop(0)[None]
-        elif self.execution == 'latest':
-            actions = self.predict(frame, goal, text, state, wrist)[:1]
-        else:
-            actions = self.predict(frame, goal, text, state, wrist)
-        self.buffer.add(self.step, actions)
-        action = self.buffer.action(self.step)
-        self.step += 1
-        return action
+        return self.executor.next(lambda: self.predict(frame, goal, text, state, wrist))
 
 
 def gripper_state(width: float) -> float:

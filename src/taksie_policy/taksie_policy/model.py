@@ -57,6 +57,7 @@ class PolicyConfig:
     chunk: int = 4  # actions predicted per step
     hidden: int = 256
     blocks: int = 3
+    film: bool = False  # condition every head block on the observation (FiLM), not only its input
     time_dim: int = 64
     num_train_timesteps: int = 100
     inference_steps: int = 10
@@ -109,6 +110,21 @@ class ResidualBlock(nn.Module):
         return x + self.net(x)
 
 
+class FiLMBlock(nn.Module):
+    """A residual MLP block whose normalised input is scaled and shifted by the condition (the
+    observation and the diffusion time), as Diffusion Policy's conditional blocks are."""
+
+    def __init__(self, width: int, cond: int) -> None:
+        super().__init__()
+        self.norm = nn.LayerNorm(width)
+        self.film = nn.Linear(cond, 2 * width)
+        self.net = nn.Sequential(nn.Linear(width, width), nn.SiLU(), nn.Linear(width, width))
+
+    def forward(self, x: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
+        scale, shift = self.film(cond).chunk(2, dim=-1)
+        return x + self.net(self.norm(x) * (1 + scale) + shift)
+
+
 def conv_encoder(c: PolicyConfig, in_channels: int, size: int) -> tuple[nn.Module, nn.Module]:
     """(stride-2 conv levels of ``c.channels`` -> flatten, Linear -> ``c.embed_dim``) for
     ``size`` px inputs."""
@@ -143,7 +159,10 @@ class DiffusionPolicy(nn.Module):
         width = c.chunk * ACTION_DIM
         self.time = nn.Sequential(nn.Linear(c.time_dim, c.hidden), nn.SiLU())
         self.inp = nn.Linear(width + c.embed_dim + c.hidden, c.hidden)
-        self.blocks = nn.Sequential(*[ResidualBlock(c.hidden) for _ in range(c.blocks)])
+        if c.film:
+            self.blocks = nn.ModuleList([FiLMBlock(c.hidden, c.embed_dim + c.hidden) for _ in range(c.blocks)])
+        else:
+            self.blocks = nn.Sequential(*[ResidualBlock(c.hidden) for _ in range(c.blocks)])
         self.out = nn.Sequential(nn.LayerNorm(c.hidden), nn.Linear(c.hidden, width))
         self.register_buffer('action_mean', torch.zeros(ACTION_DIM))
         self.register_buffer('action_std', torch.ones(ACTION_DIM))
@@ -212,8 +231,14 @@ class DiffusionPolicy(nn.Module):
         return z
 
     def forward(self, noisy: torch.Tensor, t: torch.Tensor, obs: torch.Tensor) -> torch.Tensor:
-        h = torch.cat([noisy, obs, self.time(sinusoidal(t, self.config.time_dim))], dim=-1)
-        return self.out(self.blocks(self.inp(h)))
+        time = self.time(sinusoidal(t, self.config.time_dim))
+        h = self.inp(torch.cat([noisy, obs, time], dim=-1))
+        if not self.config.film:
+            return self.out(self.blocks(h))
+        cond = torch.cat([obs, time], dim=-1)
+        for block in self.blocks:
+            h = block(h, cond)
+        return self.out(h)
 
     @torch.no_grad()
     def act(self, obs: torch.Tensor, *, generator: torch.Generator | None = None,

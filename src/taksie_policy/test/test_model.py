@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 import torch
 
-from taksie_policy.core import EXECUTIONS, ChunkBuffer, PolicyRunner, PolicyStep
+from taksie_policy.core import EXECUTIONS, ChunkBuffer, ChunkExecutor, PolicyRunner, PolicyStep
 from taksie_policy.model import (PolicyConfig, build_policy, diffusion_loss, images_to_input, load_policy,
                                  save_policy, training_scheduler)
 
@@ -187,3 +187,21 @@ def test_the_wrist_input_is_its_own_encoder_and_round_trips(tiny_config, tmp_pat
     assert back.config.wrist_size == 8 and torch.equal(back.encode(x, x, wrist=w), model.encode(x, x, wrist=w))
     runner = PolicyRunner(back)
     assert runner.act(FRAMES[0], FRAMES[1], wrist=np.zeros((96, 96, 3), np.uint8)).shape == (7,)
+
+
+def test_open_loop_executes_the_first_horizon_actions_of_each_chunk():
+    executor = ChunkExecutor(4, 'open_loop', horizon=2)
+    made = []
+
+    def predict():
+        made.append(len(made))
+        chunk = np.zeros((4, 7))
+        chunk[:, 0] = 10 * made[-1] + np.arange(4)  # chunk k says x = 10 k + i for its step i
+        chunk[:, 6] = 1.0
+        return chunk
+    xs = [executor.next(predict)[0] for _ in range(5)]
+    assert xs == [0, 1, 10, 11, 20] and len(made) == 3
+    executor.reset()
+    assert executor.next(predict)[0] == 30  # a reset drops the rest of the plan
+    with pytest.raises(ValueError, match='horizon'):
+        ChunkExecutor(4, 'open_loop', horizon=5)
