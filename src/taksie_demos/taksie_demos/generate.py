@@ -8,12 +8,14 @@ teleop node, the recorder and the scripted operator, talking over Fast DDS as on
 Jobs are (task, index) pairs with a seed derived from (--seed, task, index), so a demo does not
 depend on which worker ran it or in what order. Demos that fail their detector are discarded and
 logged. Writes `manifest.json` (one entry per kept demo, plus the discarded ones) and
-`manifest.md` (statistics) into --out.
+`manifest.md` (statistics) into --out. A run that is stopped resumes: rerun the same command and
+the demos already made (their workers' results are kept in --out/.work) are not made again.
 """
 
 import argparse
 import json
 import os
+import shutil
 import subprocess
 import sys
 import time
@@ -133,27 +135,43 @@ def main(argv=None) -> None:
     if not 0.0 <= args.dart <= 0.1:
         parser.error('--dart must lie in [0, 0.1] m/s')
     args.out.mkdir(parents=True, exist_ok=True)
-    all_jobs = jobs_for(args.tasks, args.per_task, args.seed)
     work = args.out / '.work'
     work.mkdir(exist_ok=True)
-    procs = []
+    # A run that was stopped left its workers' results here: those demos are not made again.
+    earlier = [json.loads(line) for f in sorted(work.glob('results*.jsonl')) for line in f.read_text().splitlines()
+               if line]
+    done = {(r['task'], r['index']) for r in earlier}
+    all_jobs = [j for j in jobs_for(args.tasks, args.per_task, args.seed) if (j['task'], j['index']) not in done]
+    if done:
+        print(f'resuming: {len(done)} demos made before, {len(all_jobs)} to go', flush=True)
+        # The episodes in flight when it stopped have no record: the recorder never closed them.
+        recorded = {r['bag'] for r in earlier if r.get('bag')}
+        listed = set()
+        if (args.out / 'manifest.json').exists():
+            listed = {r['bag'] for r in json.loads((args.out / 'manifest.json').read_text())['demos'] if r.get('bag')}
+        for bag in sorted(b for b in args.out.iterdir() if b.is_dir() and not b.name.startswith('.')):
+            if bag.name not in recorded | listed:
+                print(f'removing {bag}: an episode the stopped run did not finish', flush=True)
+                shutil.rmtree(bag)
+    run = len(list(work.glob('results*.jsonl')))  # this run's result files come after the earlier ones'
+    procs, results = [], []
     start = time.monotonic()
     for w in range(args.workers):
         share = all_jobs[w::args.workers]
         if not share:
             continue
-        (work / f'jobs{w}.json').write_text(json.dumps(share))
-        (work / f'results{w}.jsonl').write_text('')
+        jobs_file, results_file = work / f'jobs{run + w}.json', work / f'results{run + w}.jsonl'
+        jobs_file.write_text(json.dumps(share))
+        results_file.write_text('')
+        results.append(results_file)
         env = dict(os.environ, ROS_DOMAIN_ID=str(DOMAIN_BASE + w),
                    ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
         procs.append(subprocess.Popen(
             [sys.executable, '-m', 'taksie_demos.generate', '--out', str(args.out),
              '--storage', args.storage, '--size', str(args.size), '--style', args.style, '--dart', str(args.dart),
-             '--worker-jobs', str(work / f'jobs{w}.json'),
-             '--worker-results', str(work / f'results{w}.jsonl')], env=env))
+             '--worker-jobs', str(jobs_file), '--worker-results', str(results_file)], env=env))
     codes = [p.wait() for p in procs]
-    records = [json.loads(line) for w in range(len(procs))
-               for line in (work / f'results{w}.jsonl').read_text().splitlines() if line]
+    records = earlier + [json.loads(line) for f in results for line in f.read_text().splitlines() if line]
     wall = time.monotonic() - start
     kept = sorted((r for r in records if r['success']), key=lambda r: (r['task'], r['index']))
     discarded = [r for r in records if not r['success']]
@@ -162,16 +180,15 @@ def main(argv=None) -> None:
                 'demos': kept, 'discarded': discarded}
     (args.out / 'manifest.json').write_text(json.dumps(manifest, indent=1) + '\n')
     stats = statistics(kept, discarded)
-    rate = len(records) / wall * 60
+    rate = (len(records) - len(earlier)) / wall * 60
     stats = f'{rate:.1f} demos attempted per minute ({args.workers} workers, {wall:.0f} s)\n\n' + stats
     (args.out / 'manifest.md').write_text(stats)
     print(stats)
-    for w in range(len(procs)):
-        (work / f'jobs{w}.json').unlink()
-        (work / f'results{w}.jsonl').unlink()
-    work.rmdir()
     if any(codes):
-        sys.exit(f'a worker failed (exit codes {codes})')
+        sys.exit(f'a worker failed (exit codes {codes}); rerun the command to finish the set')
+    for f in list(work.glob('jobs*.json')) + list(work.glob('results*.jsonl')):
+        f.unlink()
+    work.rmdir()
 
 
 if __name__ == '__main__':

@@ -203,3 +203,23 @@ def test_only_the_place_tasks_have_a_prelude(bridge):
         assert op.phase == ('prelude' if task in PRELUDE_TASKS else 'demo'), task
         assert isinstance(op.update(skills.start_tcp(start), skills.tcp_quat(0.0), 0.08, 0.0),
                           Command)
+
+
+def test_generate_resumes_a_stopped_run_without_remaking_its_demos(tmp_path):
+    """A stopped run's records are kept; rerun, nothing is made twice and the unfinished episode goes."""
+    import json
+
+    from taksie_demos import generate
+    out, work = tmp_path / 'bags', tmp_path / 'bags' / '.work'
+    work.mkdir(parents=True)
+    jobs = generate.jobs_for(['turn_on_led'], 2, 0)
+    (out / 'done_bag').mkdir()
+    (out / 'unfinished_bag').mkdir()
+    records = [dict(job, success=True, bag='done_bag', length=50, operator_speed=1.0) for job in jobs]
+    (work / 'results0.jsonl').write_text(json.dumps(records[0]) + '\n')
+    (work / 'results1.jsonl').write_text(json.dumps(dict(records[1], success=False, bag=None,
+                                                         reason='detector')) + '\n')
+    generate.main(['--out', str(out), '--per-task', '2', '--tasks', 'turn_on_led'])
+    manifest = json.loads((out / 'manifest.json').read_text())
+    assert [d['index'] for d in manifest['demos']] == [0] and [d['index'] for d in manifest['discarded']] == [1]
+    assert (out / 'done_bag').exists() and not (out / 'unfinished_bag').exists() and not work.exists()
