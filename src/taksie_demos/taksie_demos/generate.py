@@ -70,6 +70,8 @@ def run_worker(jobs: list, out: Path, storage: str, size: int, style: str, dart:
             try:
                 record = run_episode(driver, job['task'], job['seed'], style)
             except (TimeoutError, RuntimeError) as err:
+                if not rclpy.ok():  # stopped (SIGINT, SIGTERM): the job is not done, a rerun makes it
+                    break
                 record = {'task': job['task'], 'seed': job['seed'], 'success': False, 'reason': str(err)}
             record.update(index=job['index'], wall_s=round(time.monotonic() - wall, 2), storage=storage)
             if record.get('bag'):
