@@ -36,7 +36,7 @@ from taksie_common import tasks
 from taksie_demos.operator import PRELUDE_TASKS, Operator, Style, arrange
 from taksie_evaluator.core import EvaluatorConfig, ProgressEvaluator
 from taksie_learning import episodes, representation, subgoals
-from taksie_policy.core import EXECUTIONS, PolicyRunner, PolicyStep, SafetyConfig, UnsafeAction, gripper_state, safe_target
+from taksie_policy.core import EXECUTION, EXECUTIONS, PolicyRunner, PolicyStep, SafetyConfig, UnsafeAction, gripper_state, safe_target
 from taksie_policy.model import load_policy
 from taksie_sim_bridge.core import POSE_CONTROLS, Bridge, BridgeConfig, Mode
 from taksie_sim_bridge.impedance import ImpedanceGains
@@ -256,8 +256,9 @@ def main(argv=None) -> int:
     ap.add_argument('--workers', type=int, default=1, help='processes, one core each')
     ap.add_argument('--max-step', type=float, default=SafetyConfig.max_step,
                     help='translation cap per control step (m), as the policy node\'s max_step')
-    ap.add_argument('--execution', choices=EXECUTIONS, default='average',
-                    help='average the buffered chunks (the node), the latest chunk only, or whole chunks open-loop')
+    ap.add_argument('--execution', choices=EXECUTIONS, default=EXECUTION,
+                    help='whole chunks open-loop (the node\'s default), the mean of the buffered chunks, or the '
+                         'latest chunk\'s first action')
     ap.add_argument('--horizon', type=int, help='open_loop: actions executed per chunk (default: the chunk)')
     ap.add_argument('--samples', type=int, default=1, help='chunks sampled and averaged per prediction')
     ap.add_argument('--measured', dest='integrate', action='store_false',

@@ -14,5 +14,7 @@ policy:
     image_topic: "/camera/color/image_raw"
     wrist_image_topic: "/wrist_camera/color/image_raw"  # hand camera, for checkpoints that read it
     frame_id: "base"
+    execution: "open_loop"  # whole chunks open-loop; average: the mean of the buffered chunks; latest
+    horizon: 0  # open_loop: actions executed per chunk; 0: the whole chunk
     seed: 0
     threads: 1  # torch CPU threads (0: torch's default)

@@ -130,19 +130,21 @@ def safe_target(action: np.ndarray, pos: np.ndarray, quat: np.ndarray, cfg: Safe
 
 
 EXECUTIONS = ('average', 'latest', 'open_loop')
+# Whole chunks open-loop: 12 of 34 held-out tasks against 5 of 34 averaged (README, "why it failed").
+EXECUTION = 'open_loop'
 
 
 class ChunkExecutor:
     """How predicted chunks become one action per control step.
 
     ``average`` predicts a chunk every step and executes the mean of every buffered prediction for
-    the step; ``latest`` executes the newest chunk's first action; ``open_loop`` predicts a chunk
-    and executes its first ``horizon`` actions before predicting again (Diffusion Policy's
-    receding horizon: temporally consistent motion from one sample). The gripper goes through
+    the step; ``latest`` executes the newest chunk's first action; ``open_loop`` (the default)
+    predicts a chunk and executes its first ``horizon`` actions before predicting again (Diffusion
+    Policy's receding horizon: temporally consistent motion from one sample). The gripper goes through
     :class:`ChunkBuffer`'s hysteresis in every mode.
     """
 
-    def __init__(self, chunk: int, execution: str = 'average', horizon: int | None = None) -> None:
+    def __init__(self, chunk: int, execution: str = EXECUTION, horizon: int | None = None) -> None:
         if execution not in EXECUTIONS:
             raise ValueError(f'execution: {execution!r} is not one of {EXECUTIONS}')
         self.horizon = chunk if horizon is None else horizon
@@ -180,7 +182,7 @@ class PolicyRunner:
     ``execution`` and ``horizon`` as :class:`ChunkExecutor` takes them, ``samples`` chunks drawn per
     prediction and averaged."""
 
-    def __init__(self, model: DiffusionPolicy, *, seed: int = 0, execution: str = 'average',
+    def __init__(self, model: DiffusionPolicy, *, seed: int = 0, execution: str = EXECUTION,
                  horizon: int | None = None, samples: int = 1) -> None:
         if samples < 1:
             raise ValueError(f'samples: must be at least 1, got {samples}')

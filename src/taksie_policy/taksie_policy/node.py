@@ -5,7 +5,7 @@ Subscribes the camera (`image_topic`, newest frame), `/joint_states` (the arm jo
 `current_pose` (best-effort, as the real broadcaster publishes it), the subgoal in force
 (`/taksie/subgoal`, latched), the command (`/taksie/command`, for language-conditioned
 checkpoints) and the e-stop (`/taksie/estop`, latched Bool). At `control_rate` it predicts an
-action chunk, averages the buffered chunks for this step, passes the result through the safety
+action chunk (or takes the next action of the chunk in force: `execution`), passes it through the safety
 filter (per-step caps, workspace box, non-finite or absurd actions refused) and publishes a pose
 target on `/target_pose` (`command_mode` pose, CRISP) or a twist on
 `/servo_node/delta_twist_cmds` (twist, MoveIt Servo), and a width on
@@ -33,7 +33,7 @@ from taksie_common import convert, fr3, geometry
 from taksie_common.qos import profile
 from taksie_common.ros import float_param, int_param, spin, text_param
 
-from .core import PolicyRunner, PolicyStep, SafetyConfig, UnsafeAction
+from .core import EXECUTION, EXECUTIONS, PolicyRunner, PolicyStep, SafetyConfig, UnsafeAction
 from .model import load_policy
 
 _SAFE = SafetyConfig()
@@ -50,6 +50,8 @@ PARAMETERS = {
     'image_topic': (c.CAMERA_IMAGE.topic, text_param('camera image topic')),
     'wrist_image_topic': (c.WRIST_IMAGE.topic, text_param('hand camera image topic (checkpoints that read it)')),
     'frame_id': ('base', text_param('frame of the commands')),
+    'execution': (EXECUTION, text_param('how chunks become commands: ' + ', '.join(EXECUTIONS))),
+    'horizon': (0, int_param(0, 1000, 'open_loop: actions executed per chunk; 0: the whole chunk')),
     'seed': (0, int_param(0, 2 ** 31 - 1, 'seed of the sampling noise')),
     'threads': (1, int_param(0, 256, 'torch CPU threads; 0 keeps torch\'s default. More threads than '
                                      'free cores stall the 15 Hz stream when the generator is busy')),
@@ -68,7 +70,10 @@ class PolicyNode(Node):
             raise ValueError(f"command_mode: 'pose' or 'twist', got {p['command_mode']!r}")
         self.safety = SafetyConfig(max_step=p['max_step'], max_rotation=p['max_rotation'],
                                    workspace_min=tuple(p['workspace_min']), workspace_max=tuple(p['workspace_max']))
-        self.runner = PolicyRunner(load_policy(p['checkpoint']), seed=p['seed'])
+        if p['execution'] not in EXECUTIONS:
+            raise ValueError(f"execution: one of {EXECUTIONS}, got {p['execution']!r}")
+        self.runner = PolicyRunner(load_policy(p['checkpoint']), seed=p['seed'], execution=p['execution'],
+                                   horizon=p['horizon'] or None)
         self.language = self.runner.model.config.goal == 'language'
         self.text = None
         if self.language:

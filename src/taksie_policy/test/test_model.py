@@ -120,7 +120,7 @@ def test_the_gripper_switches_only_past_the_hysteresis():
 
 
 def test_runner_averages_over_its_own_steps(tiny_config):
-    runner = PolicyRunner(build_policy(tiny_config))
+    runner = PolicyRunner(build_policy(tiny_config), execution='average')
     first = runner.act(FRAMES[0], FRAMES[1])
     assert first.shape == (7,) and runner.step == 1 and len(runner.buffer._chunks) == 1
     runner.act(np.zeros((40, 30, 3), np.uint8), FRAMES[1])  # any frame size is resized
