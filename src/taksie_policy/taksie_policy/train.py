@@ -241,8 +241,15 @@ def main(argv=None) -> int:
     ap.add_argument('--val-every', type=int, default=TrainConfig.val_every)
     ap.add_argument('--checkpoint-every', type=int, default=TrainConfig.checkpoint_every)
     ap.add_argument('--device', choices=DEVICES, default='auto', help='where to train (auto: CUDA if present)')
+    ap.add_argument('--threads', type=int, default=0,
+                    help='torch CPU threads; 0 keeps torch\'s default (every core). Give each of two trainings '
+                         'side by side 1: more threads than cores stall both (measured: 4-6x slower)')
     ap.add_argument('--no-progress', action='store_true')
     args = ap.parse_args(argv)
+    if args.threads < 0:
+        ap.error('--threads must be >= 0')
+    if args.threads:
+        torch.set_num_threads(args.threads)
     try:
         cfg = TrainConfig(steps=args.steps, batch=args.batch, lr=args.lr, seed=args.seed,
                           val_every=args.val_every, checkpoint_every=args.checkpoint_every)
