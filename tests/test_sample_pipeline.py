@@ -89,3 +89,20 @@ def test_the_action_labels_replayed_as_the_policy_executes_them_redo_the_demos(t
     assert all(r['success'] and not r['reflex'] for r in integrated), integrated
     measured = replay('--measured')
     assert sum(r['success'] for r in measured) < len(integrated)
+
+
+def test_sim_check_rolls_the_committed_policy_out_toward_keyframes(tmp_path):
+    """The quick check runs the node's own control step against a demo's keyframes and reports
+    the rates with their intervals, per category, and a progress figure per rollout."""
+    out = tmp_path / 'keyframes'
+    run = ros2run('taksie_bringup', 'sim_check', '--demos', SAMPLE, '--goals', 'keyframes', '--per-task', '1',
+                  '--tasks', 'turn_on_led,open_drawer', '--steps', '20', '--out', out)
+    assert run.returncode == 0, run.stderr[-2000:]
+    rows = [json.loads(line) for line in (out / 'results.jsonl').read_text().splitlines()]
+    assert sorted(r['task'] for r in rows) == ['open_drawer', 'turn_on_led']
+    assert all(0.0 <= r['progress'] <= 1.0 and r['steps'] <= 20 for r in rows)
+    summary = json.loads((out / 'summary.json').read_text())
+    assert summary['rollouts'] == 2 and set(summary['categories']) == {'drawer', 'led'}
+    assert 0.0 <= summary['ci95'][0] <= summary['rate'] <= summary['ci95'][1] <= 1.0
+    bad = ros2run('taksie_bringup', 'sim_check', '--demos', SAMPLE, '--tasks', 'open_the_pod_bay_doors')
+    assert bad.returncode == 2 and 'unknown task' in bad.stderr

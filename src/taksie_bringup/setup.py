@@ -27,6 +27,7 @@ setup(
             'say = taksie_bringup.say:main',
             'sim_check = taksie_bringup.sim_check:main',
             'label_ceiling = taksie_bringup.label_ceiling:main',
+            'oracle = taksie_bringup.oracle:main',
         ],
     },
 )
