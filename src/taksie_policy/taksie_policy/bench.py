@@ -2,8 +2,8 @@
 
     bench --checkpoint checkpoints/policy --generator checkpoints/generator --out out/bench/policy
 
-1. Step latency: `PolicyRunner.act` (encode, DDIM chunk, averaging) on camera-sized frames, in this
-   process, median and p99 over --steps steps.
+1. Step latency: `PolicyRunner.predict` (encode, DDIM chunk: what a step that samples a chunk
+   costs) on camera-sized frames, in this process, median and p99 over --steps steps.
 2. Jitter: the policy node runs as its own process at 15 Hz on synthetic camera / joint / pose
    streams; this process times the arrival of its /target_pose commands, first with nothing else
    running, then while the generator node (its own process) makes subgoals back to back.
@@ -40,18 +40,22 @@ POS, QUAT = np.array([0.45, 0.0, 0.1]), np.array([1.0, 0.0, 0.0, 0.0])
 
 
 def step_latency(checkpoint: Path, steps: int, size: int) -> dict:
+    """The model's part of a control step, timed on every step: what a step that samples a new
+    chunk costs (with open-loop execution the steps between only pop the next action)."""
     runner = PolicyRunner(load_policy(checkpoint))
     rng = np.random.default_rng(0)
-    frame, goal = (rng.integers(0, 256, (size, size, 3), dtype=np.uint8) for _ in range(2))
+    frame, goal, wrist = (rng.integers(0, 256, (size, size, 3), dtype=np.uint8) for _ in range(3))
     state = robot_state(fr3.HOME, 0.08) if runner.model.config.state_dim else None
+    wrist = wrist if runner.model.config.wrist_size else None
     times = []
     for _ in range(steps + 5):
         t = time.perf_counter()
-        runner.act(frame, goal, state=state)
+        runner.predict(frame, goal, state=state, wrist=wrist)
         times.append(time.perf_counter() - t)
     ms = np.array(times[5:]) * 1e3
     return {'median_ms': float(np.median(ms)), 'p99_ms': float(np.percentile(ms, 99)),
-            'max_ms': float(ms.max()), 'steps': steps, 'frame_px': size}
+            'max_ms': float(ms.max()), 'steps': steps, 'frame_px': size,
+            'chunk': runner.model.config.chunk, 'wrist_px': runner.model.config.wrist_size}
 
 
 class Feeder(Node):
@@ -62,6 +66,8 @@ class Feeder(Node):
         self.frame = np.random.default_rng(1).integers(0, 256, (size, size, 3), dtype=np.uint8)
         self.cam = self.create_publisher(Image, c.CAMERA_IMAGE.topic,
                                          QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT))
+        self.wrist = self.create_publisher(Image, c.WRIST_IMAGE.topic,
+                                           QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT))
         self.joints = self.create_publisher(JointState, c.JOINT_STATES.topic, profile(c.JOINT_STATES))
         self.gripper = self.create_publisher(JointState, c.GRIPPER_JOINT_STATES.topic, profile(c.GRIPPER_JOINT_STATES))
         self.pose = self.create_publisher(PoseStamped, c.CURRENT_POSE.topic, profile(c.CURRENT_POSE))
@@ -79,6 +85,7 @@ class Feeder(Node):
     def _feed(self):
         t = time.time()
         self.cam.publish(convert.rgb_to_image(self.frame, t, 'camera'))
+        self.wrist.publish(convert.rgb_to_image(self.frame, t, 'wrist_camera'))
         self.joints.publish(convert.joint_state(list(fr3.ARM_JOINTS), fr3.HOME, np.zeros(7), np.zeros(7), t))
         self.gripper.publish(convert.joint_state(list(fr3.FINGER_JOINTS), [0.04, 0.04], [0.0, 0.0], [0.0, 0.0], t))
         self.pose.publish(convert.pose_stamped(POS, QUAT, t, 'base'))
