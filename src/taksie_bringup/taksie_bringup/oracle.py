@@ -199,19 +199,8 @@ def main(argv=None) -> int:
     setup = sim_check.Setup(bridge, 'final', OracleStep(model, bridge, safety,
                                                            ChunkExecutor(args.chunk, args.execution, args.horizon)), None, None,
                             args.rollout_steps, safety, True)
-    rows = []
-    with (args.out / 'results.jsonl').open('w') as f:
-        for i, demo in enumerate(test_eps):
-            row = sim_check.rollout(setup, demo, None)
-            rows.append(row)
-            f.write(json.dumps(row) + '\n')
-            f.flush()
-            print(f'{i + 1}/{len(test_eps)} {row["task"]}: {"success" if row["success"] else "failure"}, '
-                  f'progress {row.get("progress", 0.0):.2f}', flush=True)
-    data, text = sim_check.summary(rows, 'oracle ' + ' '.join(sys.argv[1:] if argv is None else argv))
-    (args.out / 'summary.json').write_text(json.dumps(data, indent=1) + '\n')
-    (args.out / 'summary.md').write_text(text)
-    print(text)
+    sim_check.record((sim_check.rollout(setup, demo, None) for demo in test_eps), len(test_eps), args.out,
+                     'oracle ' + ' '.join(sys.argv[1:] if argv is None else argv))
     return 0
 
 

@@ -195,6 +195,26 @@ def summary(rows: list, command: str) -> tuple[dict, str]:
     return data, '\n'.join(text)
 
 
+def record(rows, total: int, out: Path, command: str) -> list:
+    """Each rollout's row written (results.jsonl) and printed as it comes, then the summary
+    (summary.json, summary.md); the rows."""
+    done = []
+    with (out / 'results.jsonl').open('w') as f:
+        for i, row in enumerate(rows):
+            done.append(row)
+            f.write(json.dumps(row) + '\n')
+            f.flush()
+            print(f'{i + 1}/{total} {row["task"]}: {"success" if row["success"] else "failure"} '
+                  f'in {row.get("steps")} steps{" (" + row["reflex"] + ")" if row.get("reflex") else ""}, '
+                  f'progress {row.get("progress", 0.0):.2f}, closest {row.get("closest_m", float("nan")):.3f} m',
+                  flush=True)
+    data, text = summary(done, command)
+    (out / 'summary.json').write_text(json.dumps(data, indent=1) + '\n')
+    (out / 'summary.md').write_text(text)
+    print(text)
+    return done
+
+
 _WORKER: dict = {}
 
 
@@ -290,22 +310,8 @@ def main(argv=None) -> int:
     if not demos:
         ap.exit(1, f'sim_check: error: no demo with task and seed metadata under {args.demos}\n')
     args.out.mkdir(parents=True, exist_ok=True)
-    rows = []
-    ctx = multiprocessing.get_context('spawn')
-    with ctx.Pool(args.workers, initializer=_init_worker, initargs=(args,)) as pool, \
-            (args.out / 'results.jsonl').open('w') as f:
-        for i, row in enumerate(pool.imap(_run_one, demos)):
-            rows.append(row)
-            f.write(json.dumps(row) + '\n')
-            f.flush()
-            print(f'{i + 1}/{len(demos)} {row["task"]}: {"success" if row["success"] else "failure"} '
-                  f'in {row.get("steps")} steps{" (" + row["reflex"] + ")" if row.get("reflex") else ""}, '
-                  f'progress {row.get("progress", 0.0):.2f}, closest {row.get("closest_m", float("nan")):.3f} m',
-                  flush=True)
-    data, text = summary(rows, command)
-    (args.out / 'summary.json').write_text(json.dumps(data, indent=1) + '\n')
-    (args.out / 'summary.md').write_text(text)
-    print(text)
+    with multiprocessing.get_context('spawn').Pool(args.workers, initializer=_init_worker, initargs=(args,)) as pool:
+        record(pool.imap(_run_one, demos), len(demos), args.out, command)
     return 0
 
 
