@@ -126,21 +126,25 @@ class PolicyNode(Node):
 
     # --- inputs ---
 
-    def _on_frame(self, msg: Image) -> None:
+    def _camera(self, msg: Image, stream: str, what: str) -> np.ndarray | None:
+        """The frame as RGB, its arrival noted under ``stream``; None (logged) when malformed."""
         try:
-            self.frame = convert.image_to_rgb(msg)
+            frame = convert.image_to_rgb(msg)
         except convert.ImageError as err:
-            self.get_logger().error(f'camera frame rejected: {err}', throttle_duration_sec=1.0)
-            return
-        self.seen['camera'] = self.now()
+            self.get_logger().error(f'{what} frame rejected: {err}', throttle_duration_sec=1.0)
+            return None
+        self.seen[stream] = self.now()
+        return frame
+
+    def _on_frame(self, msg: Image) -> None:
+        frame = self._camera(msg, 'camera', 'camera')
+        if frame is not None:
+            self.frame = frame
 
     def _on_wrist(self, msg: Image) -> None:
-        try:
-            self.wrist = convert.image_to_rgb(msg)
-        except convert.ImageError as err:
-            self.get_logger().error(f'hand camera frame rejected: {err}', throttle_duration_sec=1.0)
-            return
-        self.seen['wrist_camera'] = self.now()
+        frame = self._camera(msg, 'wrist_camera', 'hand camera')
+        if frame is not None:
+            self.wrist = frame
 
     def _positions(self, msg: JointState, what: str) -> np.ndarray | None:
         """The message's positions, or None (logged) when empty or not finite."""
