@@ -1,7 +1,7 @@
 """`ros2 run taksie_demos generate`: scripted demonstrations of every task, recorded as bags.
 
     ros2 run taksie_demos generate --out bags/sim --per-task 10 [--tasks open_drawer ...]
-        [--workers 2] [--seed 0] [--storage sqlite3|mcap] [--size 96] [--style human|steady] [--dart 0.02]
+        [--workers 2] [--seed 0] [--storage sqlite3|mcap] [--size 96] [--style human|steady|scripted] [--dart 0.02]
 
 Each worker process runs a whole graph on its own ROS domain: the sim bridge (fast mode), the
 teleop node, the recorder and the scripted operator, talking over Fast DDS as on a real session.
@@ -118,8 +118,9 @@ def main(argv=None) -> None:
     parser.add_argument('--storage', choices=('sqlite3', 'mcap'), default='sqlite3')
     parser.add_argument('--size', type=int, default=96, help='camera width and height (px)')
     parser.add_argument('--style', choices=STYLES, default='human',
-                        help="the scripted operator: 'human' (varied pace, pauses, tremor, detours) or "
-                             "'steady' (the same scenes and plans at one pace, none of that)")
+                        help="the scripted operator: 'human' (varied pace, pauses, tremor, detours), "
+                             "'steady' (the same scenes and plans at one pace, none of that) or 'scripted' "
+                             "(steady, with one plan per scene: the plan's free choices fixed)")
     parser.add_argument('--dart', type=float, default=0.0, metavar='M_PER_S',
                         help='DART: std of a smooth velocity the sim adds to the executed twists (the bridge\'s '
                              'twist_noise); the recorded commands, the labels, stay the operator\'s')

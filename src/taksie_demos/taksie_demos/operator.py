@@ -41,9 +41,12 @@ MAX_STEPS = 450  # control steps after which the operator gives up (30 s)
 STALL_TIME = 0.4  # s without progress near a target in contact: it is as far as it goes
 MAX_PAUSES = 3
 PRELUDE_TASKS = ('place_in_slider', 'place_in_drawer')  # start with a block in the hand
+PLAN_SEED = 0  # the plan's draws without plan variety (`arrange` checks feasibility with it, too)
 # 'human': the variety above; 'steady': the same scene and plan at pace 1, no modulation, pauses,
-# tremor or detours (a clean demonstrator, as scripted data sets are)
-STYLES = ('human', 'steady')
+# tremor or detours (a clean demonstrator, as scripted data sets are); 'scripted': steady, and the
+# plan's free choices (hover points, heights, grasp offsets, approach yaws) fixed, so that the
+# action is a function of the scene and the arm's state
+STYLES = ('human', 'steady', 'scripted')
 
 
 @dataclass(frozen=True)
@@ -66,6 +69,7 @@ class Style:
     overshoot: float  # probability of overshooting a free-space target and correcting
     overshoot_size: tuple  # (smallest, largest) m
     reaction: float  # s: longest extra wait at a gripper action
+    plan_variety: bool = True  # False: the plan's free choices are the same for every demonstration
 
     @classmethod
     def sample(cls, rng: np.random.Generator, kind: str = 'human') -> 'Style':
@@ -85,9 +89,10 @@ class Style:
                                       for _ in range(3)),
                    overshoot=u(0.0, 0.6), overshoot_size=(0.006, u(0.01, 0.025)),
                    reaction=u(0.0, 0.25))
-        if kind == 'steady':
+        if kind in ('steady', 'scripted'):
             style = replace(style, speed=1.0, gain=5.0, accel=1.25, turn=1.0, wobble=0.0, pause_rate=0.0,
-                            let_go=0.0, jitter=0.0, overshoot=0.0, reaction=0.0)
+                            let_go=0.0, jitter=0.0, overshoot=0.0, reaction=0.0,
+                            plan_variety=kind == 'steady')
         return style
 
     def pace(self, t: float) -> float:
@@ -126,7 +131,7 @@ def arrange(task: str, state: SceneState, rng) -> SceneState | None:
     task_def = tasks.get(task)
     try:
         out = skills.arrange_scene(task, state, rng)
-        skills.plan(task, out, np.random.default_rng(0))  # can it be planned at all?
+        skills.plan(task, out, np.random.default_rng(PLAN_SEED))  # can it be planned at all?
     except (skills.Infeasible, ValueError):
         return None
     if task == 'place_in_drawer':
@@ -145,7 +150,8 @@ class Operator:
         tasks.get(task)
         self.task = task
         self.style = style
-        self.waypoints = self._vary(skills.plan(task, start, rng), rng)
+        plan_rng = rng if style.plan_variety else np.random.default_rng(PLAN_SEED)
+        self.waypoints = self._vary(skills.plan(task, start, plan_rng), rng)
         self.pauses = self._pause_times(rng)
         self.index = 0
         self.steps = 0  # control steps so far

@@ -127,6 +127,21 @@ def test_style_speeds_span_half_to_double():
     assert max(paces) / min(paces) > 1.1  # the pace varies within a demonstration too
 
 
+def test_the_scripted_style_plans_one_way_per_scene_and_the_steady_style_varies(bridge):
+    rng = np.random.default_rng(5)
+    start = arrange('lift_red_block_table', bridge.reset(seed=5), rng)
+    assert start is not None
+
+    def waypoints(kind: str, seed: int) -> np.ndarray:
+        rng = np.random.default_rng(seed)
+        return np.array([wp.pos for wp in Operator('lift_red_block_table', start, rng, Style.sample(rng, kind)).waypoints])
+
+    np.testing.assert_array_equal(waypoints('scripted', 1), waypoints('scripted', 2))
+    a, b = waypoints('steady', 1), waypoints('steady', 2)
+    assert a.shape != b.shape or np.abs(a - b).max() > 0.005
+    assert Style.sample(np.random.default_rng(1), 'scripted').speed == 1.0
+
+
 def test_same_seed_same_commands_and_other_seeds_differ(bridge):
     first = demo(bridge, 'turn_on_led', 3)
     demo(bridge, 'lift_red_block_table', 3)  # whatever ran in between

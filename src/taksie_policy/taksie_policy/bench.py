@@ -33,7 +33,7 @@ from taksie_common.qos import profile
 from taksie_sim_bridge.graph import start, stop
 
 from .core import PolicyRunner
-from .data import robot_state
+from .data import MOTION_STATE_DIM, robot_state
 from .model import load_policy
 
 POS, QUAT = np.array([0.45, 0.0, 0.1]), np.array([1.0, 0.0, 0.0, 0.0])
@@ -45,7 +45,8 @@ def step_latency(checkpoint: Path, steps: int, size: int) -> dict:
     runner = PolicyRunner(load_policy(checkpoint))
     rng = np.random.default_rng(0)
     frame, goal, wrist = (rng.integers(0, 256, (size, size, 3), dtype=np.uint8) for _ in range(3))
-    state = robot_state(fr3.HOME, 0.08) if runner.model.config.state_dim else None
+    dim = runner.model.config.state_dim
+    state = robot_state(fr3.HOME, 0.08, np.zeros(6) if dim == MOTION_STATE_DIM else None) if dim else None
     wrist = wrist if runner.model.config.wrist_size else None
     times = []
     for _ in range(steps + 5):

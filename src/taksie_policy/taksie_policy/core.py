@@ -17,7 +17,7 @@ import torch
 from taksie_common import geometry
 from taksie_learning.images import resize_frames
 
-from .data import robot_state
+from .data import MOTION_STATE_DIM, robot_state, tcp_motion
 from .model import DiffusionPolicy, images_to_input, inference_scheduler
 
 # m: a measured width above this is an open gripper; the fingers open to 0.08 and close on a
@@ -252,7 +252,8 @@ class PolicyStep:
     previous one by the action, its lead over the measured pose capped, as Servo integrates
     twists; without (twists), it moves the measured pose. :meth:`hold` forgets the buffered chunks
     and the target chain, as after a hold or at the start of a rollout. Raises
-    :class:`UnsafeAction`: the caller holds the arm.
+    :class:`UnsafeAction`: the caller holds the arm. A model whose state holds the TCP's motion
+    gets it from the measured pose of the previous step (none after a hold: the arm is at rest).
     """
 
     def __init__(self, runner: PolicyRunner, safety: SafetyConfig = SafetyConfig(), *, chain: bool = True) -> None:
@@ -260,6 +261,7 @@ class PolicyStep:
         self.safety = safety
         self.chain = chain
         self.reference = None
+        self.previous = None  # the measured TCP pose of the last step, for the motion state
 
     @property
     def uses_state(self) -> bool:
@@ -274,11 +276,18 @@ class PolicyStep:
         measured width, sets the gripper state the averaging starts from."""
         self.runner.reset(None if width is None else gripper_state(width))
         self.reference = None
+        self.previous = None
 
     def step(self, frame: np.ndarray, pos: np.ndarray, quat: np.ndarray, *, goal: np.ndarray | None = None,
              text: np.ndarray | None = None, arm_q: np.ndarray | None = None,
              width: float | None = None, wrist: np.ndarray | None = None) -> Command:
-        state = robot_state(arm_q, width) if self.uses_state else None
+        state = None
+        if self.uses_state:
+            motion = None
+            if self.runner.model.config.state_dim == MOTION_STATE_DIM:
+                motion = tcp_motion(self.previous, pos, quat)
+            state = robot_state(arm_q, width, motion)
+        self.previous = (np.asarray(pos, np.float64), np.asarray(quat, np.float64))
         action = self.runner.act(frame, goal, text, state, wrist if self.uses_wrist else None)
         target, tquat, grip, clamped = safe_target(action, pos, quat, self.safety, self.reference)
         if self.chain:

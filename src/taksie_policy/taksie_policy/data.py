@@ -15,6 +15,8 @@ import numpy as np
 import torch
 from torch.nn import functional as F
 
+from taksie_common import geometry
+
 
 @dataclass(frozen=True)
 class WindowConfig:
@@ -40,19 +42,50 @@ class WindowConfig:
 
 
 STATE_DIM = 8  # robot state: the 7 arm joint positions (rad) and the gripper width (m)
+# ... and the TCP's measured motion over the last control step (position change m, rotation vector
+# rad, base frame: the action's units). A single frame does not show how fast the arm moves, and
+# the operator's command depends on it (it speeds up and slows down smoothly): on privileged state,
+# held-out R^2 of the actions 0.36 without it, 0.61 with it (README, "why it failed").
+MOTION_STATE_DIM = STATE_DIM + 6
+STATE_DIMS = (0, STATE_DIM, MOTION_STATE_DIM)
 
 
-def robot_state(arm_q, width) -> np.ndarray:
+def robot_state(arm_q, width, motion=None) -> np.ndarray:
     """The policy's state input ``(..., 8)`` from arm joint positions ``(..., 7)`` (FR3 order)
-    and gripper widths ``(...)``; raises ValueError on wrong shapes or non-finite values."""
+    and gripper widths ``(...)``, or ``(..., 14)`` with ``motion (..., 6)``, the TCP's motion over
+    the last control step (:func:`tcp_motion`); raises ValueError on wrong shapes or non-finite
+    values."""
     q = np.asarray(arm_q, np.float32)
     w = np.asarray(width, np.float32)
     if q.shape[-1:] != (7,) or w.shape != q.shape[:-1]:
         raise ValueError(f'robot state needs 7 arm joints and one width, got {q.shape} and {w.shape}')
-    state = np.concatenate([q, w[..., None]], axis=-1)
+    parts = [q, w[..., None]]
+    if motion is not None:
+        m = np.asarray(motion, np.float32)
+        if m.shape != q.shape[:-1] + (6,):
+            raise ValueError(f'robot state needs a 6-number TCP motion per joint vector, got {m.shape}')
+        parts.append(m)
+    state = np.concatenate(parts, axis=-1)
     if not np.all(np.isfinite(state)):
         raise ValueError(f'robot state is not finite: {state}')
     return state
+
+
+def tcp_motion(previous, pos, quat) -> np.ndarray:
+    """(6,) position change and rotation vector from the ``previous`` TCP pose ``(pos, quat)`` to
+    ``(pos, quat)``; zeros without a previous pose (the arm starts from rest)."""
+    if previous is None:
+        return np.zeros(6)
+    return np.concatenate([np.asarray(pos, np.float64) - previous[0], geometry.rotation_between(previous[1], quat)])
+
+
+def tcp_motions(ee_pose: np.ndarray) -> np.ndarray:
+    """(T, 6) :func:`tcp_motion` at every frame of an episode's poses ``(T, 7)`` (zeros at the first)."""
+    pos, quat = ee_pose[:, :3], ee_pose[:, 3:]
+    out = np.zeros((len(ee_pose), 6))
+    for t in range(1, len(ee_pose)):
+        out[t] = tcp_motion((pos[t - 1], quat[t - 1]), pos[t], quat[t])
+    return out
 
 
 def extend(frames: np.ndarray, actions: np.ndarray, k_delta: int) -> tuple[np.ndarray, np.ndarray]:

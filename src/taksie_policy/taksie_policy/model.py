@@ -11,7 +11,7 @@ Shapes: ``B`` batch, ``S`` image size, ``C = chunk`` actions of ``A = 7`` number
   of its own and is projected and added. With ``goal='language'`` the encoder sees only the
   frame and the instruction's pooled sentence embedding (``text_dim``) is projected and added.
   With ``state_dim`` > 0 the robot state (:func:`taksie_policy.data.robot_state`: the 7 arm joint
-  positions and the gripper width), normalised, is projected and added too.
+  positions and the gripper width, with 14 also the TCP's motion over the last control step), normalised, is projected and added too.
 - Diffusion head: 3 residual MLP blocks of ``hidden`` units over (sinusoidal time embedding,
   observation embedding, noisy normalised action chunk) -> the noise of the chunk (DDPM training,
   DDIM sampling with diffusers' schedulers).
@@ -34,6 +34,8 @@ from torch.nn import functional as F
 
 from taksie_learning import checkpoint
 
+from .data import STATE_DIMS
+
 GOALS = ('image', 'language')
 ACTION_DIM = 7
 
@@ -51,7 +53,7 @@ class PolicyConfig:
     groups: int = 8  # GroupNorm groups
     embed_dim: int = 256
     text_dim: int = 384  # pooled sentence embedding (MiniLM-L6), language goals only
-    state_dim: int = 0  # robot state input: 0 none, 8 = 7 arm joints + gripper width
+    state_dim: int = 0  # robot state input: 0 none, 8 = 7 arm joints + gripper width, 14 = and the TCP's last motion
     wrist_size: int = 0  # hand camera input: 0 none, else its image size (px)
     control_rate: float = 15.0  # Hz the actions were labelled at; the node must run at it
     chunk: int = 4  # actions predicted per step
@@ -74,6 +76,8 @@ class PolicyConfig:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 0:
                 raise ValueError(f'{name}: must be an int >= 0, got {value!r}')
+        if self.state_dim not in STATE_DIMS:
+            raise ValueError(f'state_dim: must be one of {STATE_DIMS}, got {self.state_dim!r}')
         if self.wrist_size % 2 ** len(self.channels):
             raise ValueError(f'wrist_size: {self.wrist_size} is not divisible by 2^{len(self.channels)}')
         if not (isinstance(self.control_rate, (int, float)) and 0 < self.control_rate <= 1000):

@@ -30,7 +30,7 @@ from taksie_learning.checkpoint import CheckpointError
 from taksie_learning.cli import DEVICES, int_tuple, resolve_device
 from taksie_learning.images import resize_frames
 
-from .data import STATE_DIM, WindowConfig, augment, chunks, extend, robot_state, sample_windows
+from .data import MOTION_STATE_DIM, STATE_DIM, WindowConfig, augment, chunks, extend, robot_state, sample_windows, tcp_motions
 from .model import (PolicyConfig, build_policy, diffusion_loss, images_to_input, load_policy,
                     save_policy, training_scheduler)
 
@@ -71,17 +71,22 @@ class Demos:
         return [len(f) for f in self.frames]
 
 
-def prepare_episode(ep, size: int, window: WindowConfig, wrist_size: int = 0) -> dict:
-    """What training keeps of one episode: frames at the model's sizes, extended by k_delta."""
+def prepare_episode(ep, size: int, window: WindowConfig, wrist_size: int = 0, motion: bool = False) -> dict:
+    """What training keeps of one episode: frames at the model's sizes, extended by k_delta;
+    with ``motion`` the robot state holds the TCP's motion over the last step (none while the
+    final state is held)."""
     frames, actions = extend(resize_frames(ep.frames, size), ep.actions, window.k_delta)
-    state = robot_state(ep.joints[:, :7], ep.gripper)
+    state = robot_state(ep.joints[:, :7], ep.gripper, tcp_motions(ep.ee_pose) if motion else None)
+    held = state[-1:].copy()
+    if motion:
+        held[:, STATE_DIM:] = 0.0
     wrist = None
     if wrist_size:
         if ep.wrist is None:
             raise episodes.EpisodeError(f'{ep.name}: the policy reads the hand camera, the bag has none')
         wrist = extend(resize_frames(ep.wrist, wrist_size), ep.actions, window.k_delta)[0]
     return {'frames': frames, 'actions': actions, 'wrist': wrist, 'instruction': ep.instruction,
-            'states': np.concatenate([state, np.repeat(state[-1:], window.k_delta, axis=0)])}
+            'states': np.concatenate([state, np.repeat(held, window.k_delta, axis=0)])}
 
 
 def collect(items: list, text=None) -> Demos:
@@ -229,6 +234,8 @@ def main(argv=None) -> int:
                     help='also read the hand camera at this size (px); 0: the static camera only')
     ap.add_argument('--no-state', action='store_true',
                     help='images (and language) only: no joint positions and gripper width input')
+    ap.add_argument('--no-motion', action='store_true',
+                    help='a state without the TCP\'s motion over the last control step')
     ap.add_argument('--steps', type=int, default=TrainConfig.steps)
     ap.add_argument('--batch', type=int, default=TrainConfig.batch)
     ap.add_argument('--lr', type=float, default=TrainConfig.lr)
@@ -254,14 +261,16 @@ def main(argv=None) -> int:
         cfg = TrainConfig(steps=args.steps, batch=args.batch, lr=args.lr, seed=args.seed,
                           val_every=args.val_every, checkpoint_every=args.checkpoint_every)
         pcfg = PolicyConfig(goal=args.goal, image_size=args.size, channels=args.channels,
-                            state_dim=0 if args.no_state else STATE_DIM, wrist_size=args.wrist, chunk=args.chunk,
+                            state_dim=0 if args.no_state else STATE_DIM if args.no_motion else MOTION_STATE_DIM,
+                            wrist_size=args.wrist, chunk=args.chunk,
                             control_rate=args.rate)
         window = WindowConfig(k_min=args.k_min, k_max=args.k_max, k_delta=args.k_delta, chunk=pcfg.chunk,
                               final_share=args.final_share)
         device = resolve_device(args.device)
         train_items, val_items = episodes.from_arguments(
             args, log=lambda m: print(m, file=sys.stderr),
-            transform=lambda ep: prepare_episode(ep, args.size, window, args.wrist))
+            transform=lambda ep: prepare_episode(ep, args.size, window, args.wrist,
+                                                 pcfg.state_dim == MOTION_STATE_DIM))
     except (episodes.EpisodeError, ValueError, OSError) as err:
         ap.exit(1, f'train: error: {err}\n')
     text = None

@@ -1,12 +1,16 @@
+from types import SimpleNamespace
+
 import numpy as np
 import pytest
 import torch
 
+from taksie_common import geometry
 from taksie_policy.core import EXECUTIONS, ChunkBuffer, ChunkExecutor, PolicyRunner, PolicyStep
 from taksie_policy.model import (PolicyConfig, build_policy, diffusion_loss, images_to_input, load_policy,
                                  save_policy, training_scheduler)
 
-from taksie_policy.data import STATE_DIM, robot_state
+from taksie_policy.data import MOTION_STATE_DIM, STATE_DIM, WindowConfig, robot_state
+from taksie_policy.train import prepare_episode
 
 from conftest import TINY
 
@@ -173,6 +177,41 @@ def test_policy_step_chains_targets_and_a_hold_starts_over(tiny_config):
     twist = PolicyStep(PolicyRunner(small_steps(tiny_config)), chain=False)
     twist.step(FRAMES[0], pos, quat, goal=FRAMES[1])
     assert twist.reference is None  # twists move the measured pose, Servo integrates
+
+
+def test_the_motion_state_is_the_last_measured_step_and_zero_after_a_hold():
+    model = build_policy(PolicyConfig(**TINY, state_dim=MOTION_STATE_DIM))
+    model.set_statistics(np.random.default_rng(1).normal(0, 0.001, (100, 7)), np.ones((100, MOTION_STATE_DIM)))
+    seen = []
+    encode = model.encode
+    model.encode = lambda *a: (seen.append(a[3][0].numpy().copy()), encode(*a))[1]
+    step = PolicyStep(PolicyRunner(model, execution='latest'))
+    quat = np.array([0.0, 0.0, 0.0, 1.0])
+    turned = geometry.mul(geometry.from_rotvec(np.array([0.0, 0.0, 0.05])), quat)
+    q = np.zeros(7)
+    step.step(FRAMES[0], np.array([0.4, 0.0, 0.2]), quat, goal=FRAMES[1], arm_q=q, width=0.08)
+    step.step(FRAMES[0], np.array([0.41, 0.0, 0.19]), turned, goal=FRAMES[1], arm_q=q, width=0.08)
+    step.hold(0.08)
+    step.step(FRAMES[0], np.array([0.5, 0.0, 0.2]), quat, goal=FRAMES[1], arm_q=q, width=0.08)
+    np.testing.assert_allclose(seen[0][STATE_DIM:], 0.0)
+    np.testing.assert_allclose(seen[1][STATE_DIM:], [0.01, 0.0, -0.01, 0.0, 0.0, 0.05], atol=1e-6)
+    np.testing.assert_allclose(seen[2][STATE_DIM:], 0.0)  # a hold starts from rest
+    with pytest.raises(ValueError, match='state_dim'):
+        PolicyConfig(state_dim=9)
+
+
+def test_training_episodes_hold_the_final_state_at_rest():
+    t = 6
+    pose = np.tile([0.4, 0.0, 0.2, 0.0, 0.0, 0.0, 1.0], (t, 1))
+    pose[:, 0] += 0.01 * np.arange(t)
+    ep = SimpleNamespace(frames=np.zeros((t, 16, 16, 3), np.uint8), actions=np.zeros((t - 1, 7), np.float32),
+                         joints=np.zeros((t, 7), np.float32), gripper=np.full(t, 0.08, np.float32), ee_pose=pose,
+                         instruction='go', wrist=None)
+    states = prepare_episode(ep, 16, WindowConfig(k_delta=3), motion=True)['states']
+    assert states.shape == (t + 3, MOTION_STATE_DIM)
+    np.testing.assert_allclose(states[1:t, STATE_DIM], 0.01, atol=1e-6)  # x moves 1 cm a step
+    np.testing.assert_allclose(states[t:, STATE_DIM:], 0.0)  # the held final frames are at rest
+    assert prepare_episode(ep, 16, WindowConfig(k_delta=3))['states'].shape == (t + 3, STATE_DIM)
 
 
 def test_the_wrist_input_is_its_own_encoder_and_round_trips(tiny_config, tmp_path):
