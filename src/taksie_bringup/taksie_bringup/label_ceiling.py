@@ -11,7 +11,9 @@ predicted from the task's other demos (leave one demo out), this measures:
   the gripper width, the TCP's offset to the end of the current stage (where the demo next
   changes its gripper command, or ends) and the phase, looking only at the other demos of the same
   task. One deterministic operator gives R^2 near 1 (short of it by the few neighbours); the rest
-  is the operator's own variety of pace and path, which no observation explains.
+  is the operator's own variety of pace and path, which no observation explains;
+- the same with the TCP's measured motion over the last step added (what a second frame, or the
+  policy's motion state, shows): how much of that variety is the arm's speed, visible in time.
 
 Writes --out/label_ceiling.json and --out/label_ceiling.md.
 """
@@ -29,14 +31,18 @@ from taksie_learning import episodes
 STILL = (5e-4, 5e-3)  # m, rad per step (7.5 mm/s, 0.075 rad/s): below both, a label stands still
 
 
-def step_features(ep: episodes.Episode) -> np.ndarray:
+def step_features(ep: episodes.Episode, motion: bool = False) -> np.ndarray:
     """(T-1, 8) per labelled step: TCP position, gripper width, the TCP's offset to where the demo
     next changes its gripper command (or ends: the target of this stage), and the phase (the
-    step's share of the demo)."""
+    step's share of the demo); with ``motion`` (T-1, 11): and the TCP's position change over the
+    step before."""
     pos, n = ep.ee_pose[:-1, :3], len(ep.actions)
     ends = np.append(np.flatnonzero(np.diff(ep.actions[:, 6]) != 0) + 1, n)  # a new gripper command, the end
     target = ep.ee_pose[ends[np.searchsorted(ends, np.arange(n), side='right')], :3]
-    return np.concatenate([pos, ep.gripper[:-1, None], target - pos, (np.arange(n) / n)[:, None]], axis=1)
+    parts = [pos, ep.gripper[:-1, None], target - pos, (np.arange(n) / n)[:, None]]
+    if motion:
+        parts.append(np.diff(ep.ee_pose[:, :3], axis=0, prepend=ep.ee_pose[:1, :3])[:-1])
+    return np.concatenate(parts, axis=1)
 
 
 def still(actions: np.ndarray) -> np.ndarray:
@@ -53,10 +59,10 @@ def zero_share(actions: np.ndarray) -> float:
     return float(np.mean(still(actions[moving[0]:moving[-1] + 1])))
 
 
-def loo_r2(demos: list, k: int) -> float:
+def loo_r2(demos: list, k: int, motion: bool = False) -> float:
     """Leave-one-demo-out k-nearest-neighbour R^2 of the translation labels over a task's demos
-    (pooled over their steps)."""
-    feats = [step_features(e) for e in demos]
+    (pooled over their steps), from :func:`step_features`."""
+    feats = [step_features(e, motion) for e in demos]
     labels = [e.actions[:, :3] for e in demos]
     preds = []
     for i in range(len(demos)):
@@ -84,6 +90,7 @@ def measure(eps: list) -> list:
         if len(demos) > 1:
             row['nn_r2'] = loo_r2(demos, 1)
             row['knn5_r2'] = loo_r2(demos, 5)
+            row['knn5_motion_r2'] = loo_r2(demos, 5, motion=True)
         rows.append(row)
     return rows
 
@@ -92,14 +99,15 @@ def table(rows: list, title: str) -> str:
     def mean(key):
         vals = [r[key] for r in rows if key in r]
         return float(np.mean(vals)) if vals else float('nan')
-    lines = [title, '', '| task | demos | pace min..max (m/s) | pace CV | zero labels inside | 1-NN R^2 | 5-NN R^2 |',
-             '|---|---|---|---|---|---|---|']
+    lines = [title, '', '| task | demos | pace min..max (m/s) | pace CV | zero labels inside | 1-NN R^2 | 5-NN R^2 '
+                        '| 5-NN R^2 with the last motion |', '|---|---|---|---|---|---|---|---|']
     for r in rows:
         lines.append(f'| {r["task"]} | {r["demos"]} | {r["speed_min"]:.3f}..{r["speed_max"]:.3f} | '
                      f'{r["speed_cv"]:.2f} | {100 * r["zero_share"]:.1f} % | {r.get("nn_r2", float("nan")):.2f} | '
-                     f'{r.get("knn5_r2", float("nan")):.2f} |')
+                     f'{r.get("knn5_r2", float("nan")):.2f} | {r.get("knn5_motion_r2", float("nan")):.2f} |')
     lines.append(f'| **mean** | {sum(r["demos"] for r in rows)} | | {mean("speed_cv"):.2f} | '
-                 f'{100 * mean("zero_share"):.1f} % | {mean("nn_r2"):.2f} | {mean("knn5_r2"):.2f} |')
+                 f'{100 * mean("zero_share"):.1f} % | {mean("nn_r2"):.2f} | {mean("knn5_r2"):.2f} | '
+                 f'{mean("knn5_motion_r2"):.2f} |')
     return '\n'.join(lines) + '\n'
 
 

@@ -7,10 +7,13 @@ from taksie_bringup.oracle import FEATURES, features
 from taksie_learning.episodes import Episode
 
 
-def demo(speed: float, pause: int = 0, n: int = 40, seed: int = 0) -> Episode:
-    """A straight 40-step move along x at ``speed`` m/step, with ``pause`` still steps mid-way."""
-    steps = np.full(n, speed)
-    steps[n // 2:n // 2 + pause] = 0.0
+def demo(speed: float, pause: int = 0, n: int = 40, seed: int = 0, steps: np.ndarray | None = None) -> Episode:
+    """A straight 40-step move along x at ``speed`` m/step, with ``pause`` still steps mid-way (or
+    the given ``steps``)."""
+    if steps is None:
+        steps = np.full(n, speed)
+        steps[n // 2:n // 2 + pause] = 0.0
+    n = len(steps)
     x = np.concatenate([[0.4], 0.4 + np.cumsum(steps)])
     poses = np.zeros((n + 1, 7))
     poses[:, 0], poses[:, 6] = x, 1.0
@@ -34,6 +37,13 @@ def test_one_operator_is_predictable_and_a_varied_one_is_not():
                                                                     (0.007, 0), (0.003, 8), (0.006, 3)])]
     assert loo_r2(varied, 1) < loo_r2(same, 1) + 1e-9
     assert loo_r2(varied, 5) < 0.9
+
+
+def test_the_last_motion_explains_an_operator_s_pace():
+    t = np.arange(40)
+    paced = [demo(0.0, seed=i, steps=0.005 * (1 + 0.6 * np.sin(0.3 * t + phase)))  # speeding up, slowing down
+             for i, phase in enumerate(np.linspace(0, 2 * np.pi, 6, endpoint=False))]
+    assert loo_r2(paced, 5, motion=True) > loo_r2(paced, 5) + 0.3
 
 
 def test_the_oracle_sees_pose_width_joints_scene_and_task():
