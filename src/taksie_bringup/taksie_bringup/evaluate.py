@@ -224,9 +224,11 @@ class RolloutRecorder:
             self.writer = None
 
 
-def demo_goals(demo: episodes.Episode, encoder) -> tuple[np.ndarray, np.ndarray]:
-    """(keyframes, final frame) of a demo: the released rule on M, as the generator was trained."""
-    keys = subgoals.select_released(encoder.embed(demo.frames))
+def demo_goals(demo: episodes.Episode, encoder, rule: str = 'released',
+               interval: int = 16) -> tuple[np.ndarray, np.ndarray]:
+    """(keyframes, final frame) of a demo: by default the released rule on M, as the generator was
+    trained; ``rule`` and ``interval`` as :func:`taksie_learning.subgoals.select` takes them."""
+    keys = subgoals.select(rule, encoder.embed, demo.frames, interval)
     return demo.frames[keys], demo.frames[-1:]
 
 
@@ -277,7 +279,7 @@ def attempt(driver: Driver, ex: Experimenter, method: Method, task_name: str, st
 
 
 def run_rollout(driver: Driver, ex: Experimenter, method: Method, rollout: Rollout, demo, encoder,
-                steps: int, record: Path | None = None) -> dict:
+                steps: int, record: Path | None = None, keyframe_rule: tuple = ('released', 16)) -> dict:
     """A single task from the scene of its demo."""
     _quiet(driver, ex)
     if start_scene(driver, rollout.task, rollout.seed, setup=ex.set_up) is None:
@@ -285,7 +287,7 @@ def run_rollout(driver: Driver, ex: Experimenter, method: Method, rollout: Rollo
     _recover(driver, ex)
     goals = None
     if method.goals in ('keyframes', 'final'):
-        keyframes, final = demo_goals(demo, encoder)
+        keyframes, final = demo_goals(demo, encoder, *keyframe_rule)
         goals = keyframes if method.goals == 'keyframes' else final
     if record is not None:
         ex.recorder.start(record)
@@ -370,7 +372,8 @@ def evaluate_method(method: Method, units: list, demos: dict, encoder, args) -> 
                 title = f'{method.name}: chain {" > ".join(result["tasks"])}, {result["completed"]} done'
                 verdict = f'{result["completed"]}/{len(result["tasks"])} of the chain'
             else:
-                result = run_rollout(driver, ex, method, unit, demos[unit.demo], encoder, args.steps, record)
+                result = run_rollout(driver, ex, method, unit, demos[unit.demo], encoder, args.steps, record,
+                                     (args.keyframe_rule, args.interval))
                 title = (f'{method.name}: "{tasks.get(unit.task).instruction}" seed {unit.seed}, '
                          f'{"success" if result["success"] else "failure"}')
                 verdict = f'{"success" if result["success"] else "failure"} in {result.get("steps")} steps'
@@ -507,6 +510,9 @@ def main(argv=None) -> int:
     ap.add_argument('--chain-seed', type=int, default=0, help='seed of the chains\' scenes and tasks')
     ap.add_argument('--steps', type=int, default=360, help='control steps per task')
     ap.add_argument('--encoder', type=Path, default=Path('checkpoints/representation'))
+    ap.add_argument('--keyframe-rule', choices=subgoals.RULES, default='released',
+                    help='how gt_subgoals picks a demo\'s keyframes (select_subgoals --rule)')
+    ap.add_argument('--interval', type=int, default=16, help='fixed keyframe rule: frames between keyframes')
     ap.add_argument('--camera', type=int, default=96, help='camera size (px), as the demos')
     ap.add_argument('--real-time-factor', type=float, default=1.0)
     ap.add_argument('--domain', type=int, default=None)
@@ -524,6 +530,8 @@ def main(argv=None) -> int:
         args.overrides = parse_set(args.set)
     except GraphError as err:
         ap.exit(2, f'evaluate: error: {err}\n')
+    if args.interval < 1:
+        ap.exit(2, 'evaluate: error: --interval must be at least 1\n')
     names = list(METHODS) if args.methods == 'all' else [m for m in args.methods.split(',') if m]
     bad = [m for m in names if m not in METHODS]
     if bad:

@@ -9,7 +9,8 @@ the demo's operator first grasps the block, as it did before its recording start
 precondition: a block in the hand). Then every control step (1/15 s of physics) it renders the
 camera and runs `PolicyStep`, the policy node's own control step (model, chunk averaging, safety
 filter), and commands the pose target and the gripper. Goals: the demo's keyframes advanced by
-the `ProgressEvaluator` (`keyframes`, as gt_subgoals) or its final frame (`final`, as gt_final).
+the `ProgressEvaluator` (`keyframes`, as gt_subgoals; picked by `--keyframe-rule`, the released
+rule by default) or its final frame (`final`, as gt_final).
 `replay` sends the demo's own action labels instead: the check of the action interface (do the
 labels, executed the way the policy's actions are, reproduce the demonstration?); it runs every
 label, and success means the detector fired on the way.
@@ -61,6 +62,8 @@ class Setup:
     steps: int
     safety: SafetyConfig
     integrate: bool
+    keyframe_rule: str = 'released'
+    interval: int = 16
 
 
 def run_prelude(bridge: Bridge, operator: Operator, ticks: int) -> bool:
@@ -234,13 +237,14 @@ def _init_worker(args) -> None:
                                  pose_control=args.pose_control, gains=ImpedanceGains(stiffness=args.stiffness)))
     evaluator = (ProgressEvaluator(encoder, EvaluatorConfig(lam=args.lam, control_rate=CONTROL_RATE))
                  if encoder is not None else None)
-    _WORKER['setup'] = Setup(bridge, args.goals, policy, evaluator, encoder, args.steps, safety, args.integrate)
+    _WORKER['setup'] = Setup(bridge, args.goals, policy, evaluator, encoder, args.steps, safety, args.integrate,
+                             args.keyframe_rule, args.interval)
 
 
 def _run_one(demo: episodes.Episode) -> dict:
     s: Setup = _WORKER['setup']
     started = time.monotonic()
-    keyframes = demo.frames[subgoals.select_released(s.encoder.embed(demo.frames))] if s.encoder else None
+    keyframes = demo.frames[subgoals.select(s.keyframe_rule, s.encoder.embed, demo.frames, s.interval)] if s.encoder else None
     row = rollout(s, demo, keyframes)
     row['wall_s'] = round(time.monotonic() - started, 1)
     return row
@@ -267,6 +271,9 @@ def main(argv=None) -> int:
     ap.add_argument('--policy', type=Path, default=Path('checkpoints/policy'))
     ap.add_argument('--encoder', type=Path, default=Path('checkpoints/representation'))
     ap.add_argument('--lambda', dest='lam', type=int, default=60, help='steps a keyframe may be held')
+    ap.add_argument('--keyframe-rule', choices=subgoals.RULES, default='released',
+                    help='keyframes: how a demo\'s keyframes are picked (select_subgoals --rule)')
+    ap.add_argument('--interval', type=int, default=16, help='fixed keyframe rule: frames between keyframes')
     ap.add_argument('--tasks', default='', help='comma-separated task names (default: all)')
     ap.add_argument('--per-task', type=int, default=4, help='demos per task (0: all)')
     ap.add_argument('--steps', type=int, default=360)
@@ -298,6 +305,8 @@ def main(argv=None) -> int:
             ap.exit(2, f'sim_check: error: {err}\n')
     if args.workers < 1:
         ap.exit(2, 'sim_check: error: --workers must be at least 1\n')
+    if args.interval < 1:
+        ap.exit(2, 'sim_check: error: --interval must be at least 1\n')
     try:
         eps = episodes.load_all(args.demos, log=lambda m: print(m, file=sys.stderr))
         if args.goals != 'replay' and load_policy(args.policy).config.goal != 'image':

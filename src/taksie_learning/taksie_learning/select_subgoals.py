@@ -22,16 +22,7 @@ from . import episodes, representation, subgoals
 from .checkpoint import CheckpointError
 from .plots import plot_selection
 
-RULES = ('released', 'paper', 'fixed')
 PAPER = {'CALVIN': (2.74, 16.4), 'real robot': (1.6, 23.0)}
-
-
-def select(rule: str, embeddings, T: int, interval: int) -> list:
-    if rule == 'released':
-        return subgoals.select_released(embeddings)
-    if rule == 'paper':
-        return subgoals.select_paper(embeddings)
-    return subgoals.select_fixed(T, interval)
 
 
 def main(argv=None) -> int:
@@ -39,7 +30,7 @@ def main(argv=None) -> int:
     episodes.add_arguments(ap)
     representation.add_arguments(ap)
     ap.add_argument('--out', type=Path, default=Path('out/subgoals'))
-    ap.add_argument('--rule', choices=RULES, default='released')
+    ap.add_argument('--rule', choices=subgoals.RULES, default='released')
     ap.add_argument('--interval', type=int, default=20, help='fixed rule: frames between subgoals')
     ap.add_argument('--no-plots', action='store_true')
     args = ap.parse_args(argv)
@@ -53,7 +44,7 @@ def main(argv=None) -> int:
     result = {}
     for ep in tqdm(eps, desc='episodes', unit='demo'):
         emb = encoder.embed(ep.frames)
-        keys = [int(k) for k in select(args.rule, emb, len(ep), args.interval)]
+        keys = [int(k) for k in subgoals.select(args.rule, lambda _: emb, ep.frames, args.interval)]
         result[ep.name] = {'indices': keys, 'length': len(ep), 'task': ep.metadata.get('task'),
                            'instruction': ep.instruction}
         if not args.no_plots:

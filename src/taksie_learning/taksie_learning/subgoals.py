@@ -155,6 +155,21 @@ def select_fixed(T: int, k: int = 20) -> list[int]:
     return list(range(k, T - 1, k)) + [T - 1]
 
 
+RULES = ('released', 'paper', 'fixed')
+
+
+def select(rule: str, embed: Callable[[np.ndarray], np.ndarray], frames: np.ndarray, interval: int = 20) -> list[int]:
+    """Subgoal frame indices of a demo's ``frames`` by ``rule`` (:data:`RULES`); ``embed`` maps
+    frames to progress embeddings (unused by the fixed rule), ``interval`` is the fixed rule's k."""
+    if rule == 'released':
+        return select_released(embed(frames))
+    if rule == 'paper':
+        return select_paper(embed(frames))
+    if rule == 'fixed':
+        return select_fixed(len(frames), interval)
+    raise ValueError(f'rule: {rule!r} is not one of {RULES}')
+
+
 def fixed_goal(i: int, T: int, k: int = 20) -> int:
     """SuSIE's goal frame for frame i: min(i + k, T - 1)."""
     if not 0 <= i < T:

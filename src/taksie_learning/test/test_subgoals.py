@@ -141,6 +141,21 @@ def test_fixed_interval():
         sg.select_fixed(10, 0)
 
 
+def test_select_dispatches_each_rule_and_embeds_only_when_it_needs_to():
+    frames = np.zeros((50, 2, 2, 3), np.uint8)
+    calls = []
+
+    def embed(f):
+        calls.append(len(f))
+        return np.cumsum(np.ones((len(f), 2)), axis=0)
+
+    assert sg.select('fixed', embed, frames, 16) == [16, 32, 48, 49] and not calls
+    assert sg.select('released', embed, frames)[-1] == 49 and calls == [50]
+    assert sg.select('paper', embed, frames)[-1] == 49
+    with pytest.raises(ValueError, match='rule'):
+        sg.select('every', embed, frames)
+
+
 def test_stats_counts_the_final_frame_and_intervals_from_frame_zero():
     s = sg.stats([[21, 61, 80], [30], [0]])
     assert s.demos == 3
