@@ -1,10 +1,12 @@
 """The evaluation's bookkeeping: methods, graphs, intervals, the report."""
 import argparse
+from types import SimpleNamespace
 
+import numpy as np
 import pytest
 
-from taksie_bringup.evaluate import (METHODS, Chain, chain_seeds, method_graph, parse_shard, plot_chains,
-                                     report, row_key)
+from taksie_bringup.evaluate import (METHODS, Chain, chain_seeds, demo_goals, method_graph, parse_shard,
+                                     plot_chains, report, row_key)
 
 
 def test_every_method_builds_its_graph():
@@ -58,3 +60,12 @@ def test_shard_argument():
     for bad in ('2/2', 'a/b', '1', '-1/2'):
         with pytest.raises(argparse.ArgumentTypeError):
             parse_shard(bad)
+
+
+def test_ground_truth_goals_follow_the_chosen_keyframe_rule():
+    frames = np.arange(40, dtype=np.uint8)[:, None, None, None].repeat(2, 1).repeat(2, 2).repeat(3, 3)
+    demo = SimpleNamespace(frames=frames)
+    encoder = SimpleNamespace(embed=lambda f: np.cumsum(np.ones((len(f), 2)), axis=0))
+    keys, final = demo_goals(demo, encoder, 'fixed', 16)
+    assert [int(k[0, 0, 0]) for k in keys] == [16, 32, 39] and int(final[0, 0, 0, 0]) == 39
+    assert int(demo_goals(demo, encoder)[0][-1, 0, 0, 0]) == 39  # the released rule ends on the final frame
