@@ -5,14 +5,15 @@ Shapes: ``B`` batch, ``H = W = image_size``, ``f = fold``, ``L`` text tokens, ``
 
 - Images are RGB in [-1, 1], ``(B, 3, H, W)``. ``pixel_unshuffle(x, f)`` folds them exactly and
   invertibly into ``(B, 3 f^2, H/f, W/f)`` (48 x 16 x 16 at 64 px, fold 4): pixel-space diffusion at
-  the cost of a 16 x 16 UNet, with no VAE to train (MEASURED.md section 1).
+  the cost of a 16 x 16 UNet, with no VAE to train (on this CPU a batch-32 training step of such a
+  UNet took 0.29 s, against 5.3 s for the same UNet on the 64 x 64 pixels).
 - UNet input = concat(folded noisy target, folded current image) on channels (InstructPix2Pix),
   output = the folded noise prediction, unfolded back with ``pixel_shuffle``.
 - Language: token sequence ``(B, L, D)`` -> Linear -> ``(B, L, cross_attention_dim)`` cross-attention
   context, with its padding mask.
 - Progress: a GRU over the ``M`` features of the history frames ``(B, K, F)``; ``h[-1]`` -> Linear ->
   ReLU is the UNet's class embedding (``class_embed_type='projection'``), which the UNet passes
-  through a timestep-style MLP and adds to the timestep embedding (ALGORITHM.md).
+  through a timestep-style MLP and adds to the timestep embedding (docs/algorithm.md).
 """
 from __future__ import annotations
 
@@ -36,7 +37,7 @@ PREDICTION_TYPES = ('epsilon', 'v_prediction', 'sample')
 class GeneratorConfig:
     """Everything :class:`SubgoalGenerator` is built from (saved as the checkpoint's config.json).
 
-    Defaults are MEASURED.md's CPU configuration (16 x 16 folded grid, attention at the lowest
+    Defaults are the CPU configuration (16 x 16 folded grid, attention at the lowest
     level) with level 0 widened to 48 channels (the 48 folded image channels), 64 below, and image
     (x0) prediction: 2.0 M parameters, a 3.9 MiB float16 checkpoint.
     """

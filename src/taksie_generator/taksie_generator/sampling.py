@@ -1,6 +1,6 @@
 """Noise schedule, training loss and DDIM sampling with three-way (text + image) guidance.
 
-Three-way guidance (ALGORITHM.md, InstructPix2Pix):
+Three-way guidance (docs/algorithm.md, InstructPix2Pix):
 
     eps = e(n, 0) + s_img * (e(n, I) - e(n, 0)) + s_txt * (e(c, I) - e(n, I))
 

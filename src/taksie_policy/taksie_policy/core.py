@@ -2,7 +2,7 @@
 
 Every control step the model predicts a chunk of `C` actions for steps t .. t+C-1; the action
 executed at t is the mean of every buffered prediction for t (up to C), the gripper its sign
-(ALGORITHM.md). The safety filter turns that action into a pose target the arm may take:
+(docs/algorithm.md). The safety filter turns that action into a pose target the arm may take:
 non-finite or absurd actions are refused (the caller holds), the step is capped in translation
 and rotation, and the target is kept inside the workspace box.
 """

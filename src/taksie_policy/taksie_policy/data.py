@@ -1,7 +1,7 @@
 """Goal-conditioned behaviour-cloning samples from episodes, ROS-free.
 
 Each episode is extended by `k_delta` copies of its final frame whose actions hold still with the
-final gripper command (ALGORITHM.md: "repeat the final state k_delta times"), so the policy learns
+final gripper command (docs/algorithm.md: "the final state repeated k_delta times"), so the policy learns
 to stop at its goal. A sample is a start frame `i`, a window `k` in [k_min, k_max], the goal frame
 `min(i + k, T' - 1)` of the extended episode (length T') or, for a share `final_share` of the
 samples, its final frame, and the action chunk `a[i : i + chunk]`, padded past the end with the
@@ -20,7 +20,7 @@ from taksie_common import geometry
 
 @dataclass(frozen=True)
 class WindowConfig:
-    k_min: int = 8  # CALVIN 8..20 (ALGORITHM.md)
+    k_min: int = 8  # CALVIN 8..20 (docs/algorithm.md)
     # Our keyframes are a median 56 steps apart (released rule on these demos, p75 94), so the
     # policy must reach goals that far: trained on 8..20, it stalled short of farther goals.
     k_max: int = 64

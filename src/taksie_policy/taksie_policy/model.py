@@ -259,7 +259,7 @@ class DiffusionPolicy(nn.Module):
 
 
 def training_scheduler(config: PolicyConfig) -> DDPMScheduler:
-    """DDPM with a cosine schedule (ALGORITHM.md), eps prediction."""
+    """DDPM with a cosine schedule (docs/algorithm.md), eps prediction."""
     return DDPMScheduler(num_train_timesteps=config.num_train_timesteps, beta_schedule='squaredcos_cap_v2',
                          clip_sample=False, prediction_type='epsilon')
 

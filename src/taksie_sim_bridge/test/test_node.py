@@ -27,7 +27,7 @@ from taksie_sim_bridge.node import PARAMETERS, SimBridgeNode
 R, B = ReliabilityPolicy.RELIABLE, ReliabilityPolicy.BEST_EFFORT
 V, T = DurabilityPolicy.VOLATILE, DurabilityPolicy.TRANSIENT_LOCAL
 
-# Transcribed from ROBOT_INTERFACE.md (and the wrist camera and the sim-only /sim interfaces the
+# Transcribed from docs/robot_interface.md (and the wrist camera and the sim-only /sim interfaces the
 # README documents), independently of taksie_common.contract, so that a wrong contract fails here.
 PUBLISHED = {
     '/franka/joint_states': ('sensor_msgs/msg/JointState', R, V),
