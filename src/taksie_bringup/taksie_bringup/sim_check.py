@@ -27,6 +27,7 @@ import json
 import multiprocessing
 import sys
 import time
+from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -64,6 +65,7 @@ class Setup:
     integrate: bool
     keyframe_rule: str = 'released'
     interval: int = 16
+    image_delay: int = 0  # control steps the policy's camera frames lag the arm's state
 
 
 def run_prelude(bridge: Bridge, operator: Operator, ticks: int) -> bool:
@@ -120,8 +122,10 @@ def rollout(s: Setup, demo: episodes.Episode, keyframes: np.ndarray | None) -> d
     reference = bridge.tcp_pose() if s.integrate else None
     success, closest, refused, force, progress = False, np.inf, 0, 0.0, 0.0
     n = len(demo.actions) if s.goals == 'replay' else s.steps
+    frames, wrists = deque(maxlen=s.image_delay + 1), deque(maxlen=s.image_delay + 1)
     for t in range(n):
         frame = world.render()
+        frames.append(frame)
         if s.evaluator is not None and t:  # the evaluator judges the frame the policy is about to see
             verdict = s.evaluator.observe(frame, t / CONTROL_RATE)
             if verdict and verdict.request and goal_index < len(keyframes) - 1:
@@ -135,8 +139,9 @@ def rollout(s: Setup, demo: episodes.Episode, keyframes: np.ndarray | None) -> d
                 reference = (target, tquat) if s.integrate else None
             else:
                 wrist = world.render_wrist() if s.policy.uses_wrist else None
-                cmd = s.policy.step(frame, pos, quat, goal=goal, arm_q=world.arm_q(), width=world.gripper_width(),
-                                    wrist=wrist)
+                wrists.append(wrist)
+                cmd = s.policy.step(frames[0], pos, quat, goal=goal, arm_q=world.arm_q(), width=world.gripper_width(),
+                                    wrist=wrists[0])
                 target, tquat, grip = cmd.position, cmd.orientation, cmd.gripper
         except UnsafeAction:  # as the node: hold where the arm is and start over
             refused += 1
@@ -238,7 +243,7 @@ def _init_worker(args) -> None:
     evaluator = (ProgressEvaluator(encoder, EvaluatorConfig(lam=args.lam, control_rate=CONTROL_RATE))
                  if encoder is not None else None)
     _WORKER['setup'] = Setup(bridge, args.goals, policy, evaluator, encoder, args.steps, safety, args.integrate,
-                             args.keyframe_rule, args.interval)
+                             args.keyframe_rule, args.interval, args.image_delay)
 
 
 def _run_one(demo: episodes.Episode) -> dict:
@@ -274,6 +279,8 @@ def main(argv=None) -> int:
     ap.add_argument('--keyframe-rule', choices=subgoals.RULES, default='released',
                     help='keyframes: how a demo\'s keyframes are picked (select_subgoals --rule)')
     ap.add_argument('--interval', type=int, default=16, help='fixed keyframe rule: frames between keyframes')
+    ap.add_argument('--image-delay', type=int, default=0, metavar='STEPS',
+                    help='the policy sees camera frames this many control steps old (the latency of a graph)')
     ap.add_argument('--tasks', default='', help='comma-separated task names (default: all)')
     ap.add_argument('--per-task', type=int, default=4, help='demos per task (0: all)')
     ap.add_argument('--steps', type=int, default=360)
@@ -305,6 +312,8 @@ def main(argv=None) -> int:
             ap.exit(2, f'sim_check: error: {err}\n')
     if args.workers < 1:
         ap.exit(2, 'sim_check: error: --workers must be at least 1\n')
+    if args.image_delay < 0:
+        ap.exit(2, 'sim_check: error: --image-delay must be >= 0\n')
     if args.interval < 1:
         ap.exit(2, 'sim_check: error: --interval must be at least 1\n')
     try:
