@@ -2,8 +2,11 @@
 import numpy as np
 import pytest
 
-from taksie_bringup.sim_check import counts, start
+from types import SimpleNamespace
+
+from taksie_bringup.sim_check import Setup, counts, rollout, start
 from taksie_common import tasks
+from taksie_policy.core import Command, SafetyConfig
 from taksie_sim_bridge.core import Bridge, BridgeConfig
 
 
@@ -30,6 +33,37 @@ def test_other_tasks_start_from_the_arranged_scene_with_an_open_hand(bridge):
     assert tasks.get('open_drawer').precondition(scene)
     assert bridge.world.gripper_width() > 0.06
     assert not any('robot' in b.contacts for b in scene.blocks.values())
+
+
+class Recorder:
+    """A stand-in control step that moves the arm 1 cm a step and keeps the frames it was shown."""
+
+    uses_wrist = False
+
+    def __init__(self):
+        self.seen = []
+
+    def hold(self, width=None):
+        self.seen.clear()
+
+    def step(self, frame, pos, quat, **_):
+        self.seen.append(frame.copy())
+        return Command(pos + np.array([0.0, 0.01, 0.0]), quat, 1.0, False)
+
+
+@pytest.mark.parametrize('delay', [0, 2])
+def test_the_policy_sees_frames_as_old_as_the_image_delay(bridge, delay, monkeypatch):
+    step, rendered = Recorder(), []
+    render = bridge.world.render
+    monkeypatch.setattr(bridge.world, 'render', lambda: (rendered.append(render()), rendered[-1])[1])
+    demo = SimpleNamespace(metadata={'task': 'open_drawer', 'seed': 3}, name='d', frames=np.zeros((2, 96, 96, 3), np.uint8),
+                           ee_pose=np.zeros((2, 7)), actions=np.zeros((1, 7)))
+    safety = SafetyConfig()
+    rollout(Setup(bridge, 'final', step, None, None, 5, safety, True, image_delay=delay), demo, None)
+    assert len(step.seen) == 5
+    for t in range(delay, 5):
+        np.testing.assert_array_equal(step.seen[t], rendered[t - delay])
+    assert not np.array_equal(rendered[1], rendered[4])  # the frames differ: the arm moves
 
 
 def test_counts_carry_wilson_intervals():
