@@ -16,6 +16,7 @@ import torch
 from torch.nn import functional as F
 
 from taksie_common import geometry
+from taksie_learning import episodes
 
 
 @dataclass(frozen=True)
@@ -81,11 +82,7 @@ def tcp_motion(previous, pos, quat) -> np.ndarray:
 
 def tcp_motions(ee_pose: np.ndarray) -> np.ndarray:
     """(T, 6) :func:`tcp_motion` at every frame of an episode's poses ``(T, 7)`` (zeros at the first)."""
-    pos, quat = ee_pose[:, :3], ee_pose[:, 3:]
-    out = np.zeros((len(ee_pose), 6))
-    for t in range(1, len(ee_pose)):
-        out[t] = tcp_motion((pos[t - 1], quat[t - 1]), pos[t], quat[t])
-    return out
+    return np.concatenate([np.zeros((1, 6)), episodes.pose_changes(ee_pose)])
 
 
 def extend(frames: np.ndarray, actions: np.ndarray, k_delta: int) -> tuple[np.ndarray, np.ndarray]:
