@@ -228,7 +228,7 @@ def demo_goals(demo: episodes.Episode, encoder, rule: str = 'released',
                interval: int = 16) -> tuple[np.ndarray, np.ndarray]:
     """(keyframes, final frame) of a demo: by default the released rule on M, as the generator was
     trained; ``rule`` and ``interval`` as :func:`taksie_learning.subgoals.select` takes them."""
-    keys = subgoals.select(rule, encoder.embed, demo.frames, interval)
+    keys = subgoals.select(rule, encoder.embed, demo.frames, interval, demo)
     return demo.frames[keys], demo.frames[-1:]
 
 

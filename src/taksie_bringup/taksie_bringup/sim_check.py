@@ -249,7 +249,8 @@ def _init_worker(args) -> None:
 def _run_one(demo: episodes.Episode) -> dict:
     s: Setup = _WORKER['setup']
     started = time.monotonic()
-    keyframes = demo.frames[subgoals.select(s.keyframe_rule, s.encoder.embed, demo.frames, s.interval)] if s.encoder else None
+    keyframes = (demo.frames[subgoals.select(s.keyframe_rule, s.encoder.embed, demo.frames, s.interval, demo)]
+                 if s.encoder else None)
     row = rollout(s, demo, keyframes)
     row['wall_s'] = round(time.monotonic() - started, 1)
     return row

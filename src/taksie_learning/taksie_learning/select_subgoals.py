@@ -44,7 +44,7 @@ def main(argv=None) -> int:
     result = {}
     for ep in tqdm(eps, desc='episodes', unit='demo'):
         emb = encoder.embed(ep.frames)
-        keys = [int(k) for k in subgoals.select(args.rule, lambda _: emb, ep.frames, args.interval)]
+        keys = [int(k) for k in subgoals.select(args.rule, lambda _: emb, ep.frames, args.interval, ep)]
         result[ep.name] = {'indices': keys, 'length': len(ep), 'task': ep.metadata.get('task'),
                            'instruction': ep.instruction}
         if not args.no_plots:

@@ -1,4 +1,4 @@
-"""Ground-truth subgoal selection from a demonstration's progress embeddings (numpy + LOWESS only).
+"""Ground-truth subgoal selection from a demonstration's progress embeddings (numpy + LOWESS).
 
 A demo has ``T`` frames, indices ``0 .. last = T - 1``; its embeddings are ``(T, D)``. Every
 selector returns the sorted subgoal frame indices, the final frame ``last`` always included as the
@@ -14,6 +14,10 @@ last entry (``[0]`` for a one-frame demo).
   (``I[i-1] >= rise`` and ``I[i] <= fall``: frame ``i`` itself), greedily spaced ``min_interval``
   apart and ``min_interval`` before the end.
 - :func:`select_fixed`: SuSIE's fixed interval ``k``.
+- :func:`select_waypoints`: from the demo's motion, not its images, as keyframe-based manipulation
+  policies (ARM, PerAct) pick them: the frames where the gripper command changes, where the closing
+  or opening gripper has settled, and the corners of the TCP's path (Douglas-Peucker on position
+  and orientation) -- the operator's waypoints.
 """
 from __future__ import annotations
 
@@ -22,6 +26,8 @@ from dataclasses import dataclass
 
 import numpy as np
 from statsmodels.nonparametric.smoothers_lowess import lowess
+
+from taksie_common import geometry
 
 #: ``distances_fn(anchor)`` -> float (last - anchor + 1,): distance of frames anchor..last to anchor.
 DistancesFn = Callable[[int], np.ndarray]
@@ -155,12 +161,74 @@ def select_fixed(T: int, k: int = 20) -> list[int]:
     return list(range(k, T - 1, k)) + [T - 1]
 
 
-RULES = ('released', 'paper', 'fixed')
+def path_corners(path: np.ndarray, tol: float) -> list[int]:
+    """Indices of the corners of a polyline (N, D) that Douglas-Peucker keeps at tolerance
+    ``tol`` (the distance of a dropped point to its chord), the end points included."""
+    path = np.asarray(path, np.float64)
+    keep, stack = {0, len(path) - 1}, [(0, len(path) - 1)]
+    while stack:
+        a, b = stack.pop()
+        if b - a < 2:
+            continue
+        chord, pts = path[b] - path[a], path[a + 1:b] - path[a]
+        n = float(np.linalg.norm(chord))
+        if n > 0:
+            off = pts - np.outer(pts @ chord / n ** 2, chord)
+        else:
+            off = pts
+        d = np.linalg.norm(off, axis=1)
+        i = int(np.argmax(d))
+        if d[i] > tol:
+            keep.add(a + 1 + i)
+            stack += [(a, a + 1 + i), (a + 1 + i, b)]
+    return sorted(keep)
 
 
-def select(rule: str, embed: Callable[[np.ndarray], np.ndarray], frames: np.ndarray, interval: int = 20) -> list[int]:
+def select_waypoints(ee_pose: np.ndarray, gripper_cmd: np.ndarray, widths: np.ndarray, *,
+                     tol: float = 0.01, rotation_scale: float = 0.05, min_interval: int = 4) -> list[int]:
+    """The operator's waypoints (see the module doc). ``ee_pose`` (T, 7) position + quaternion,
+    ``gripper_cmd`` (T-1,) +1 open / -1 close per step, ``widths`` (T,) m. A rotation counts
+    ``rotation_scale`` m per rad on the path; keyframes closer than ``min_interval`` frames to
+    the next one (or to the start) are dropped."""
+    ee_pose, widths = np.asarray(ee_pose, np.float64), np.asarray(widths, np.float64)
+    cmd = np.sign(np.asarray(gripper_cmd, np.float64))
+    T = len(ee_pose)
+    if T < 1 or cmd.shape != (T - 1,) or widths.shape != (T,):
+        raise ValueError(f'need (T, 7) poses, (T-1,) gripper commands, (T,) widths; got {ee_pose.shape}, '
+                         f'{cmd.shape}, {widths.shape}')
+    if T == 1:
+        return [0]
+    q0 = geometry.conj(ee_pose[0, 3:])
+    rotvecs = np.stack([geometry.to_rotvec(geometry.mul(q, q0)) for q in ee_pose[:, 3:]])
+    path = np.concatenate([ee_pose[:, :3], rotation_scale * rotvecs], axis=1)
+    keys = set(path_corners(path, tol))
+    for i in np.nonzero(cmd[1:] != cmd[:-1])[0] + 1:  # the command changes at frame i
+        keys.add(int(i))
+        moved = np.nonzero(np.abs(widths[i:] - widths[i]) > 0.002)[0]
+        if len(moved):  # the fingers have moved, then stopped: the block is held, or let go
+            settle = np.nonzero(np.abs(np.diff(widths[i + moved[0]:])) < 4e-4)[0]
+            if len(settle):
+                keys.add(int(i + moved[0] + settle[0]))
+    last, out = T - 1, []
+    for k in sorted(keys - {0}, reverse=True):  # from the end: a keyframe too close to the next goes
+        if k == last or (out[-1] - k >= min_interval and k >= min_interval):
+            out.append(k)
+    return sorted(out) or [last]
+
+
+RULES = ('released', 'paper', 'fixed', 'waypoints')
+
+
+def select(rule: str, embed: Callable[[np.ndarray], np.ndarray], frames: np.ndarray, interval: int = 20,
+           demo=None) -> list[int]:
     """Subgoal frame indices of a demo's ``frames`` by ``rule`` (:data:`RULES`); ``embed`` maps
-    frames to progress embeddings (unused by the fixed rule), ``interval`` is the fixed rule's k."""
+    frames to progress embeddings (unused by the fixed and waypoint rules), ``interval`` is the
+    fixed rule's k; the waypoint rule reads ``demo``'s ``ee_pose``, ``actions`` and ``gripper``
+    (an :class:`taksie_learning.episodes.Episode`)."""
+    if rule == 'waypoints':
+        if demo is None:
+            raise ValueError('rule waypoints: needs the demo\'s poses, actions and gripper widths')
+        return select_waypoints(demo.ee_pose, demo.actions[:, 6], demo.gripper)
     if rule == 'released':
         return select_released(embed(frames))
     if rule == 'paper':

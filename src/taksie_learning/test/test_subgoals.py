@@ -4,6 +4,8 @@ The curves are smooth (cosines, circles): LOWESS with its robustness iterations 
 corners of exactly piecewise-linear curves (residuals are zero almost everywhere there), so a
 corner's position after smoothing is not a "known" answer, while a smooth symmetric peak stays put.
 """
+from types import SimpleNamespace
+
 import numpy as np
 import pytest
 
@@ -152,6 +154,11 @@ def test_select_dispatches_each_rule_and_embeds_only_when_it_needs_to():
     assert sg.select('fixed', embed, frames, 16) == [16, 32, 48, 49] and not calls
     assert sg.select('released', embed, frames)[-1] == 49 and calls == [50]
     assert sg.select('paper', embed, frames)[-1] == 49
+    poses, cmd, widths, expected = reach_grasp_lift()
+    demo = SimpleNamespace(ee_pose=poses, actions=np.concatenate([np.zeros((len(cmd), 6)), cmd[:, None]], 1),
+                           gripper=widths)
+    assert sg.select('waypoints', embed, np.zeros((len(poses), 2, 2, 3)), demo=demo) == list(expected)
+    assert calls == [50, 50]
     with pytest.raises(ValueError, match='rule'):
         sg.select('every', embed, frames)
 
@@ -162,3 +169,51 @@ def test_stats_counts_the_final_frame_and_intervals_from_frame_zero():
     assert s.mean_subgoals == pytest.approx(5 / 3)
     assert s.mean_interval == pytest.approx((21 + 40 + 19 + 30) / 4)   # one-frame demo: no interval
     assert (s.min_interval, s.max_interval) == (19, 40)
+
+
+def reach_grasp_lift(T_move: int = 20, T_down: int = 10, T_hold: int = 8, T_up: int = 10) -> tuple:
+    """A top-down grasp as the steady operator makes it: across, down, close and wait, up. Poses
+    (T, 7) with a fixed orientation, commands (T-1,), widths (T,); frame indices of the corner
+    above the block, the grasp (the close command), the fingers settled, and the end."""
+    across = np.stack([np.linspace(0.4, 0.5, T_move + 1), np.zeros(T_move + 1), np.full(T_move + 1, 0.1)], 1)
+    down = np.stack([np.full(T_down, 0.5), np.zeros(T_down), np.linspace(0.1, 0.03, T_down + 1)[1:]], 1)
+    hold = np.repeat(down[-1:], T_hold, axis=0)
+    up = np.stack([np.full(T_up, 0.5), np.zeros(T_up), np.linspace(0.03, 0.1, T_up + 1)[1:]], 1)
+    pos = np.concatenate([across, down, hold, up])
+    T = len(pos)
+    poses = np.concatenate([pos, np.tile([1.0, 0.0, 0.0, 0.0], (T, 1))], axis=1)
+    grasp = T_move + T_down
+    cmd = np.where(np.arange(T - 1) < grasp, 1.0, -1.0)
+    widths = np.full(T, 0.08)
+    widths[grasp + 1:grasp + 5] = [0.07, 0.055, 0.045, 0.041]  # one step's lag, then closing
+    widths[grasp + 5:] = 0.041
+    return poses, cmd, widths, (T_move, grasp, grasp + 4, T - 1)
+
+
+def test_waypoints_are_the_path_corners_the_gripper_change_and_its_settling():
+    poses, cmd, widths, (corner, grasp, settled, last) = reach_grasp_lift()
+    assert sg.select_waypoints(poses, cmd, widths) == [corner, grasp, settled, last]
+
+
+def test_waypoints_closer_than_min_interval_merge_into_the_later():
+    poses, cmd, widths, (corner, grasp, settled, last) = reach_grasp_lift(T_down=3)
+    assert sg.select_waypoints(poses, cmd, widths, min_interval=4) == [grasp, settled, last]
+
+
+def test_waypoints_count_rotation_on_the_path():
+    T = 30
+    poses = np.zeros((T, 7))
+    poses[:, 0] = np.concatenate([np.full(15, 0.5), np.linspace(0.5, 0.6, 16)[1:]])
+    yaw = np.concatenate([np.linspace(0.0, 1.0, 15), np.full(15, 1.0)])  # turn in place, then move
+    poses[:, 5], poses[:, 6] = np.sin(yaw / 2), np.cos(yaw / 2)
+    keys = sg.select_waypoints(poses, np.ones(T - 1), np.full(T, 0.08))
+    assert keys == [14, 29]
+    assert sg.select_waypoints(poses, np.ones(T - 1), np.full(T, 0.08), rotation_scale=0.001) == [29]
+
+
+def test_waypoint_rule_needs_the_demo_and_checks_its_shapes():
+    frames = np.zeros((10, 2, 2, 3), np.uint8)
+    with pytest.raises(ValueError, match='waypoints'):
+        sg.select('waypoints', None, frames)
+    with pytest.raises(ValueError, match='gripper commands'):
+        sg.select_waypoints(np.zeros((10, 7)), np.ones(10), np.zeros(10))
