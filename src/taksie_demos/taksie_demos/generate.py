@@ -13,11 +13,13 @@ the demos already made (their workers' results are kept in --out/.work) are not 
 """
 
 import argparse
+import fcntl
 import json
 import os
 import shutil
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -28,13 +30,34 @@ from taksie_common import tasks
 from .operator import STYLES
 from .operator_node import CONTROL_RATE, episode_seed
 
-DOMAIN_BASE = 60  # ROS_DOMAIN_ID of worker 0; each worker gets its own domain
+DOMAIN_BASE = 60  # the first ROS_DOMAIN_ID a worker may get; each worker gets its own free domain
+DOMAIN_LIMIT = 101  # Fast DDS: domain ids up to 232 on Linux; the ports of 60..100 are free here
 VR_DEVICE = {'linear_scale': 1.0, 'angular_scale': 1.0, 'deadband': 0.0}  # teleop parameters
 
 
 def jobs_for(task_names: list, per_task: int, base_seed: int) -> list:
     return [{'task': t, 'index': i, 'seed': episode_seed(base_seed, t, i)}
             for i in range(per_task) for t in task_names]
+
+
+def reserve_domains(count: int, lock_dir: Path = Path(tempfile.gettempdir())) -> list:
+    """``count`` ROS domains no other `generate` on this machine holds: [(domain, open lock file)],
+    each held (flock) until its file is closed. Two runs on one domain hear each other's operators,
+    recorders and resets, and their bags mix."""
+    held = []
+    for domain in range(DOMAIN_BASE, DOMAIN_LIMIT):
+        f = open(lock_dir / f'taksie-ros-domain-{domain}.lock', 'w')
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            f.close()
+            continue
+        held.append((domain, f))
+        if len(held) == count:
+            return held
+    for _, f in held:
+        f.close()
+    raise RuntimeError(f'no {count} free ROS domains in {DOMAIN_BASE}..{DOMAIN_LIMIT - 1}: other generate runs hold them')
 
 
 def run_worker(jobs: list, out: Path, storage: str, size: int, style: str, dart: float, results: Path) -> None:
@@ -159,6 +182,7 @@ def main(argv=None) -> None:
     run = len(list(work.glob('results*.jsonl')))  # this run's result files come after the earlier ones'
     procs, results = [], []
     start = time.monotonic()
+    domains = reserve_domains(args.workers)
     for w in range(args.workers):
         share = all_jobs[w::args.workers]
         if not share:
@@ -167,13 +191,15 @@ def main(argv=None) -> None:
         jobs_file.write_text(json.dumps(share))
         results_file.write_text('')
         results.append(results_file)
-        env = dict(os.environ, ROS_DOMAIN_ID=str(DOMAIN_BASE + w),
+        env = dict(os.environ, ROS_DOMAIN_ID=str(domains[w][0]),
                    ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
         procs.append(subprocess.Popen(
             [sys.executable, '-m', 'taksie_demos.generate', '--out', str(args.out),
              '--storage', args.storage, '--size', str(args.size), '--style', args.style, '--dart', str(args.dart),
              '--worker-jobs', str(jobs_file), '--worker-results', str(results_file)], env=env))
     codes = [p.wait() for p in procs]
+    for _, lock in domains:
+        lock.close()
     records = earlier + [json.loads(line) for f in results for line in f.read_text().splitlines() if line]
     wall = time.monotonic() - start
     kept = sorted((r for r in records if r['success']), key=lambda r: (r['task'], r['index']))

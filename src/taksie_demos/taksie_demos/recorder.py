@@ -32,7 +32,10 @@ from taksie_common.ros import message_class, spin
 
 
 STORAGES = ('sqlite3', 'mcap')
-DEPTH = 200  # per-topic queue: a burst of this many messages waits for the writer, none is dropped
+DEPTH = 200  # per-topic queue of a reliable stream: a burst this long waits for the writer
+# A best-effort stream (the TCP pose at 120 Hz, the cameras) keeps its publisher's depth: a queue
+# of 200 poses that the writer drains at the rate they come in stays 200 behind, 1.7 s, and the
+# last 1.7 s of every episode were never written (the pose froze at the end of every recorded demo).
 
 
 def _topic_list(entries: list) -> list:
@@ -54,7 +57,8 @@ def _topic_list(entries: list) -> list:
 def _subscription_qos(spec) -> QoSProfile:
     best_effort = spec is not None and spec.reliability is c.Reliability.BEST_EFFORT
     latched = spec is not None and spec.durability is c.Durability.TRANSIENT_LOCAL
-    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1 if latched else DEPTH,
+    depth = 1 if latched else (spec.depth if best_effort else DEPTH)
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth,
                       reliability=ReliabilityPolicy.BEST_EFFORT if best_effort else ReliabilityPolicy.RELIABLE,
                       durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
 

@@ -238,3 +238,19 @@ def test_generate_resumes_a_stopped_run_without_remaking_its_demos(tmp_path):
     manifest = json.loads((out / 'manifest.json').read_text())
     assert [d['index'] for d in manifest['demos']] == [0] and [d['index'] for d in manifest['discarded']] == [1]
     assert (out / 'done_bag').exists() and not (out / 'unfinished_bag').exists() and not work.exists()
+
+
+def test_concurrent_generate_runs_get_different_ros_domains(tmp_path):
+    """Two runs on one domain hear each other's operators and recorders: a run reserves free ones."""
+    from taksie_demos import generate
+    first = generate.reserve_domains(2, tmp_path)
+    second = generate.reserve_domains(2, tmp_path)
+    try:
+        assert [d for d, _ in first] == [generate.DOMAIN_BASE, generate.DOMAIN_BASE + 1]
+        assert [d for d, _ in second] == [generate.DOMAIN_BASE + 2, generate.DOMAIN_BASE + 3]
+    finally:
+        for _, f in first + second:
+            f.close()
+    again = generate.reserve_domains(1, tmp_path)  # released when their files close
+    assert [d for d, _ in again] == [generate.DOMAIN_BASE]
+    again[0][1].close()

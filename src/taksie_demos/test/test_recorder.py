@@ -14,9 +14,9 @@ from rclpy.qos import DurabilityPolicy, QoSProfile
 from std_msgs.msg import String, UInt32
 from std_srvs.srv import SetBool, Trigger
 
-from taksie_common import convert
+from taksie_common import contract, convert
 from taksie_common.bags import open_bag
-from taksie_demos.recorder import RecorderNode
+from taksie_demos.recorder import DEPTH, RecorderNode, _subscription_qos
 from taksie_sim_bridge.node import SimBridgeNode
 
 LATCHED = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -101,6 +101,8 @@ def test_recorded_episode_reads_back_with_every_message(tmp_path, storage):
         meta = [json.loads(reader.deserialize(m.raw, m.msgtype).data)
                 for m in reader.messages(['/episode/metadata'])]
         instruction = [reader.deserialize(m.raw, m.msgtype).data for m in reader.messages(['/instruction'])]
+        pose_delay = [m.timestamp_ns * 1e-9 - convert.from_time(reader.deserialize(m.raw, m.msgtype).header.stamp)
+                      for m in reader.messages(['/franka_robot_state_broadcaster/current_pose'])]
     # Every probe message from the first recorded one on, in order and none missing (how many
     # the probe sends in 2 s depends on the load on the machine).
     assert len(seqs) > 100 and seqs == list(range(seqs[0], seqs[0] + len(seqs)))
@@ -108,8 +110,18 @@ def test_recorded_episode_reads_back_with_every_message(tmp_path, storage):
     gaps = np.diff(stamps)
     assert len(stamps) > 45 and np.all(gaps < 1.5 / 30)
     assert instruction == ['open the drawer']
+    assert len(pose_delay) > 45 and max(pose_delay) < 0.1  # written as they come, not from a backlog
     assert meta[0] == {'task': 'open_drawer', 'seed': 4}
     assert meta[-1]['success'] is True and meta[-1]['counts']['/probe/seq'] == len(seqs)
+
+
+def test_best_effort_streams_keep_only_the_newest_and_reliable_ones_queue():
+    """A reader draining a deep queue of a faster best-effort stream at the rate it comes stays
+    the queue's length behind: 200 poses at 120 Hz were 1.7 s, and the end of every episode was
+    never written."""
+    assert _subscription_qos(contract.CURRENT_POSE.qos).depth == contract.CURRENT_POSE.qos.depth == 1
+    assert _subscription_qos(contract.CAMERA_IMAGE.qos).depth == contract.CAMERA_IMAGE.qos.depth
+    assert _subscription_qos(contract.JOINT_STATES.qos).depth == DEPTH
 
 
 def test_failed_episode_is_discarded(tmp_path):

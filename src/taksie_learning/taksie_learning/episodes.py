@@ -30,7 +30,10 @@ from taksie_common.bags import BagError, open_bag
 
 CACHE = Path.home() / '.cache' / 'taksie' / 'episodes'
 OPEN_WIDTH = 0.04  # m: a width command above this opens the gripper
-CACHE_VERSION = 3  # 3: the wrist camera's frames
+CACHE_VERSION = 4  # 3: the wrist camera's frames; 4: stale state streams refused
+# s: the oldest a state sample (pose, joints, gripper) may be at a camera frame; the gripper
+# publishes at 15 Hz, so a sample is at most 1/15 s old in a good recording
+MAX_STATE_AGE = 0.25
 
 
 class EpisodeError(ValueError):
@@ -149,6 +152,23 @@ def _stamp(msg, bag_ns: int) -> float:
     return bag_ns * 1e-9
 
 
+def check_fresh(bag: Path, topic: str, stamps: np.ndarray, times: np.ndarray, max_age: float = MAX_STATE_AGE) -> None:
+    """Raises :class:`EpisodeError` when a state stream (sorted stamps ``times``) has no message
+    within ``max_age`` s before some camera frame (``stamps``): the episode would show that frame
+    with a state that is older, as from a recorder that fell behind the stream."""
+    if not len(times):
+        raise EpisodeError(f'bag {bag}: {topic} has no messages')
+    idx = np.searchsorted(times, stamps, side='right') - 1
+    # before the stream's first message the decoder takes that one: fine if it comes soon after
+    age = np.where(idx >= 0, stamps - times[np.maximum(idx, 0)], times[0] - stamps)
+    stale = np.nonzero(age > max_age)[0]
+    if len(stale):
+        t = int(stale[0])
+        raise EpisodeError(f'bag {bag}: {topic} has nothing within {max_age} s before camera frame {t} of '
+                           f'{len(stamps)} ({age[t]:.2f} s away; {len(stale)} frames so); '
+                           f'the recording fell behind this stream: record the episode again')
+
+
 def _image(msg, msgtype: str) -> np.ndarray:
     if msgtype == 'sensor_msgs/msg/CompressedImage':
         return convert.compressed_to_rgb(msg)
@@ -218,6 +238,8 @@ def decode(bag: Path, topics: EpisodeTopics = EpisodeTopics(), *, rate: float = 
         o = np.argsort(times, kind='stable')
         return sample_at(stamps, np.asarray(times)[o], np.asarray(values)[o])
 
+    for key in ('pose', 'gripper', 'joints'):
+        check_fresh(bag, getattr(topics, key), stamps, np.sort(np.asarray(streams[key][0])))
     ee_pose, gripper, joints = at('pose'), at('gripper'), at('joints')
     wrist = None
     if streams['wrist'][0]:  # picked before stacking: no copy of the wrist frames left out

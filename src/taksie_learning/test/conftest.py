@@ -47,13 +47,15 @@ def square_episodes() -> list[np.ndarray]:
 
 def write_demo_bag(path, frames: np.ndarray, *, topics=EpisodeTopics(), encoding='rgb8',
                    instruction='open the drawer', skip=(), storage='sqlite3', commands=None,
-                   wrist=None):
+                   wrist=None, pose_lag=0.0):
     """A demonstration bag as the recorder writes it: frames at 30 Hz (stamped from t = 1 s,
     received 2 ms later), poses at 60 Hz moving 0.01 m a frame along x, gripper closing at frame
     20 (commanded at frame 18), joint states, the instruction. ``commands='twist'``: the teleop's
     Servo twists at 30 Hz, 0.45 m/s along x (the arm lags them), none sent for frames 10..19;
     ``'pose'``: pose targets 2 cm ahead of the arm, from frame 4 on. ``wrist`` (N, h, w, 3): the
-    wrist camera's frames, each stamped 10 ms after the camera frame of its index."""
+    wrist camera's frames, each stamped 10 ms after the camera frame of its index. ``pose_lag`` (s):
+    each pose reaches the recorder this late, and those due after the last frame never do (a
+    recorder that fell behind the stream)."""
     streams = {'image': 'sensor_msgs/msg/CompressedImage' if encoding == 'png'
                else 'sensor_msgs/msg/Image', 'pose': 'geometry_msgs/msg/PoseStamped',
                'gripper': 'sensor_msgs/msg/JointState', 'joints': 'sensor_msgs/msg/JointState',
@@ -88,7 +90,9 @@ def write_demo_bag(path, frames: np.ndarray, *, topics=EpisodeTopics(), encoding
                           serialize_message(convert.rgb_to_image(wrist[i], t + 0.01, 'wrist')))
             for k in range(2 * ('pose' not in skip)):
                 tp = t + k / 60
-                bag.write(topics.pose, int(tp * 1e9), serialize_message(
+                if tp + pose_lag > 1.0 + (len(frames) - 1) / 30:
+                    continue
+                bag.write(topics.pose, int((tp + pose_lag) * 1e9), serialize_message(
                     convert.pose_stamped([0.3 + 0.3 * (tp - 1.0), 0, 0.4], [1, 0, 0, 0], tp, 'base')))
             width = 0.08 if i < 20 else 0.02
             bag.write(topics.gripper, ns, serialize_message(convert.joint_state(

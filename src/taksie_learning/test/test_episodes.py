@@ -114,6 +114,14 @@ def test_a_missing_topic_is_named(tmp_path, skip, match):
         episodes.decode(write_bag(tmp_path / 'b', skip=skip))
 
 
+def test_a_state_stream_that_ends_before_the_camera_is_refused(tmp_path):
+    """A recorder that fell 0.5 s behind the pose stream never wrote the last 0.5 s of poses: the
+    episode's last frames would show the arm with a pose from before them."""
+    with pytest.raises(EpisodeError, match=r'current_pose has nothing within 0.25 s before camera frame 16 of 20'):
+        episodes.decode(write_bag(tmp_path / 'late', pose_lag=0.5))
+    assert len(episodes.decode(write_bag(tmp_path / 'in_time', pose_lag=0.1))) == N // 2
+
+
 def test_no_instruction_is_an_error(tmp_path):
     with pytest.raises(EpisodeError, match='no instruction'):
         episodes.decode(write_bag(tmp_path / 'b', instruction=False))

@@ -109,10 +109,11 @@ class PolicyNode(Node):
         if self.policy.uses_wrist:
             self.create_subscription(Image, p['wrist_image_topic'], self._on_wrist,
                                      QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT))
-        self.create_subscription(JointState, c.JOINT_STATES.topic, self._on_joints, profile(c.JOINT_STATES))
-        self.create_subscription(PoseStamped, c.CURRENT_POSE.topic, self._on_pose, profile(c.CURRENT_POSE))
+        self.create_subscription(JointState, c.JOINT_STATES.topic, self._on_joints,
+                                 profile(c.JOINT_STATES, latest=True))
+        self.create_subscription(PoseStamped, c.CURRENT_POSE.topic, self._on_pose, profile(c.CURRENT_POSE, latest=True))
         self.create_subscription(JointState, c.GRIPPER_JOINT_STATES.topic, self._on_gripper,
-                                 profile(c.GRIPPER_JOINT_STATES))
+                                 profile(c.GRIPPER_JOINT_STATES, latest=True))
         self.create_subscription(Image, c.SUBGOAL.topic, self._on_subgoal, profile(c.SUBGOAL))
         self.create_subscription(String, c.COMMAND.topic, self._on_command, profile(c.COMMAND))
         self.create_subscription(Bool, c.ESTOP.topic, self._on_estop, profile(c.ESTOP))

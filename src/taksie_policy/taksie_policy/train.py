@@ -14,8 +14,10 @@ Writes --out/train/loss.png.
 from __future__ import annotations
 
 import argparse
+import base64
 import copy
 import json
+import os
 import sys
 import time
 from dataclasses import asdict, dataclass
@@ -156,6 +158,13 @@ def plot_losses(history: list, path: Path) -> None:
     plt.close(fig)
 
 
+def write_atomic(path: Path, text: str) -> None:
+    """``path`` holds either its old or its new text, whenever the process is killed."""
+    tmp = path.with_name(path.name + '.tmp')
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
 def train(demos: Demos, held_out: Demos | None, cfg: TrainConfig, pcfg: PolicyConfig, window: WindowConfig,
           out: Path, *, progress: bool = True, device: torch.device = torch.device('cpu')) -> dict:
     out = Path(out)
@@ -180,8 +189,10 @@ def train(demos: Demos, held_out: Demos | None, cfg: TrainConfig, pcfg: PolicyCo
     if state['step']:
         checkpoint.load_optimizer(run, opt)  # torch moves the state to the parameters' device
     sched = training_scheduler(pcfg)
-    rng = np.random.default_rng([cfg.seed, state['step']])
-    gen = torch.Generator().manual_seed(cfg.seed * 1_000_003 + state['step'])
+    rng, gen = np.random.default_rng(cfg.seed), torch.Generator().manual_seed(cfg.seed * 1_000_003)
+    if 'rng' in state:  # where the stopped run's draws were: a resumed run is the uninterrupted one
+        rng.bit_generator.state = state['rng']['numpy']
+        gen.set_state(torch.tensor(list(base64.b64decode(state['rng']['torch'])), dtype=torch.uint8))
     first, start = state['step'], time.monotonic()
     bar = tqdm(range(first, cfg.steps), initial=first, total=cfg.steps, desc='policy', disable=not progress)
     for step in bar:
@@ -211,7 +222,9 @@ def train(demos: Demos, held_out: Demos | None, cfg: TrainConfig, pcfg: PolicyCo
             save_policy(run, model)
             save_policy(run / 'ema', ema)
             checkpoint.save_optimizer(run, opt)
-            (run / STATE).write_text(json.dumps(state, indent=1) + '\n')
+            state['rng'] = {'numpy': rng.bit_generator.state,
+                            'torch': base64.b64encode(bytes(gen.get_state().tolist())).decode()}
+            write_atomic(run / STATE, json.dumps(state, indent=1) + '\n')
             plot_losses(state['history'], run / 'loss.png')
     rate = (state['step'] - first) / max(time.monotonic() - start, 1e-9)
     vals = [h['val'] for h in state['history'] if 'val' in h]

@@ -47,6 +47,20 @@ def test_trains_keeps_ema_and_statistics_and_resumes(tmp_path):
               WindowConfig(k_min=2, k_max=4), tmp_path, progress=False)
 
 
+def test_a_stopped_and_resumed_run_is_the_uninterrupted_run(tmp_path):
+    """The batch and noise generators' states travel in train_state.json: stopping at a checkpoint
+    and resuming draws the same windows and noise as never stopping."""
+    pcfg, window = PolicyConfig(**TINY, state_dim=8), WindowConfig(chunk=4)
+    cfg = TrainConfig(steps=6, batch=8, val_every=100, val_windows=16, checkpoint_every=3)
+    train(demos(3, 0), None, cfg, pcfg, window, tmp_path / 'whole', progress=False)
+    train(demos(3, 0), None, TrainConfig(**{**cfg.__dict__, 'steps': 3}), pcfg, window, tmp_path / 'split',
+          progress=False)
+    assert not (tmp_path / 'split' / 'train' / 'train_state.json.tmp').exists()
+    train(demos(3, 0), None, cfg, pcfg, window, tmp_path / 'split', progress=False)
+    whole, split = load_policy(tmp_path / 'whole' / 'train'), load_policy(tmp_path / 'split' / 'train')
+    assert all(torch.equal(a, b) for a, b in zip(whole.parameters(), split.parameters()))
+
+
 @pytest.mark.parametrize('bad', [dict(steps=0), dict(ema=1.0), dict(lr=0.0)])
 def test_bad_training_options_are_named(bad):
     with pytest.raises(ValueError, match=next(iter(bad))):
