@@ -2,31 +2,32 @@ rosbag2_bagfile_information:
   compression_format: ''
   compression_mode: ''
   custom_data:
-    taksie_metadata: '{"task": "turn_on_lightbulb", "seed": 1697854671, "instruction":
-      "move the switch to turn on the light bulb", "operator_speed": 1.146, "source":
-      "scripted", "success": true, "counts": {"/camera/color/image_raw": 137, "/camera/color/camera_info":
-      137, "/joint_states": 137, "/franka_robot_state_broadcaster/current_pose": 274,
-      "/franka_gripper/joint_states": 68, "/target_pose": 0, "/servo_node/delta_twist_cmds":
-      122, "/franka_gripper/width_command": 41, "/instruction": 1, "/episode/metadata":
-      1}, "messages": 918, "duration_s": 4.566666667000001, "storage": "mcap"}'
+    taksie_metadata: '{"task": "rotate_pink_block_right", "seed": 1032429498, "instruction":
+      "rotate the pink block to the right", "operator_speed": 1.051, "operator_style":
+      "human", "source": "scripted", "success": true, "counts": {"/camera/color/image_raw":
+      207, "/camera/color/camera_info": 207, "/wrist_camera/color/image_raw": 207,
+      "/wrist_camera/color/camera_info": 207, "/joint_states": 207, "/franka_robot_state_broadcaster/current_pose":
+      207, "/franka_gripper/joint_states": 104, "/target_pose": 0, "/servo_node/delta_twist_cmds":
+      191, "/franka_gripper/width_command": 65, "/instruction": 1, "/episode/metadata":
+      1}, "messages": 1604, "duration_s": 6.9, "storage": "mcap"}'
   duration:
-    nanoseconds: 4566666667
+    nanoseconds: 6900000000
   files:
   - duration:
-      nanoseconds: 4566666667
-    message_count: 919
-    path: 20261213_092115_turn_on_lightbulb_1697854671.mcap
+      nanoseconds: 6900000000
+    message_count: 1605
+    path: 20261215_201402_rotate_pink_block_right_1032429498.mcap
     starting_time:
-      nanoseconds_since_epoch: 7800000000
-  message_count: 919
+      nanoseconds_since_epoch: 1166666667
+  message_count: 1605
   relative_file_paths:
-  - 20261213_092115_turn_on_lightbulb_1697854671.mcap
+  - 20261215_201402_rotate_pink_block_right_1032429498.mcap
   ros_distro: rosbags
   starting_time:
-    nanoseconds_since_epoch: 7800000000
+    nanoseconds_since_epoch: 1166666667
   storage_identifier: mcap
   topics_with_message_count:
-  - message_count: 137
+  - message_count: 207
     topic_metadata:
       name: /camera/color/image_raw
       offered_qos_profiles:
@@ -49,7 +50,7 @@ rosbag2_bagfile_information:
       type: sensor_msgs/msg/Image
       type_description_hash: 
         RIHS01_d31d41a9a4c4bc8eae9be757b0beed306564f7526c88ea6a4588fb9582527d47
-  - message_count: 137
+  - message_count: 207
     topic_metadata:
       name: /camera/color/camera_info
       offered_qos_profiles:
@@ -72,7 +73,53 @@ rosbag2_bagfile_information:
       type: sensor_msgs/msg/CameraInfo
       type_description_hash: 
         RIHS01_b3dfd68ff46c9d56c80fd3bd4ed22c7a4ddce8c8348f2f59c299e73118e7e275
-  - message_count: 137
+  - message_count: 207
+    topic_metadata:
+      name: /wrist_camera/color/image_raw
+      offered_qos_profiles:
+      - avoid_ros_namespace_conventions: false
+        deadline:
+          nsec: 854775807
+          sec: 9223372036
+        depth: 5
+        durability: volatile
+        history: keep_last
+        lifespan:
+          nsec: 854775807
+          sec: 9223372036
+        liveliness: automatic
+        liveliness_lease_duration:
+          nsec: 854775807
+          sec: 9223372036
+        reliability: best_effort
+      serialization_format: cdr
+      type: sensor_msgs/msg/Image
+      type_description_hash: 
+        RIHS01_d31d41a9a4c4bc8eae9be757b0beed306564f7526c88ea6a4588fb9582527d47
+  - message_count: 207
+    topic_metadata:
+      name: /wrist_camera/color/camera_info
+      offered_qos_profiles:
+      - avoid_ros_namespace_conventions: false
+        deadline:
+          nsec: 854775807
+          sec: 9223372036
+        depth: 5
+        durability: volatile
+        history: keep_last
+        lifespan:
+          nsec: 854775807
+          sec: 9223372036
+        liveliness: automatic
+        liveliness_lease_duration:
+          nsec: 854775807
+          sec: 9223372036
+        reliability: best_effort
+      serialization_format: cdr
+      type: sensor_msgs/msg/CameraInfo
+      type_description_hash: 
+        RIHS01_b3dfd68ff46c9d56c80fd3bd4ed22c7a4ddce8c8348f2f59c299e73118e7e275
+  - message_count: 207
     topic_metadata:
       name: /joint_states
       offered_qos_profiles:
@@ -95,7 +142,7 @@ rosbag2_bagfile_information:
       type: sensor_msgs/msg/JointState
       type_description_hash: 
         RIHS01_a13ee3a330e346c9d87b5aa18d24e11690752bd33a0350f11c5882bc9179260e
-  - message_count: 274
+  - message_count: 207
     topic_metadata:
       name: /franka_robot_state_broadcaster/current_pose
       offered_qos_profiles:
@@ -118,7 +165,7 @@ rosbag2_bagfile_information:
       type: geometry_msgs/msg/PoseStamped
       type_description_hash: 
         RIHS01_10f3786d7d40fd2b54367835614bff85d4ad3b5dab62bf8bca0cc232d73b4cd8
-  - message_count: 68
+  - message_count: 104
     topic_metadata:
       name: /franka_gripper/joint_states
       offered_qos_profiles:
@@ -164,7 +211,7 @@ rosbag2_bagfile_information:
       type: geometry_msgs/msg/PoseStamped
       type_description_hash: 
         RIHS01_10f3786d7d40fd2b54367835614bff85d4ad3b5dab62bf8bca0cc232d73b4cd8
-  - message_count: 122
+  - message_count: 191
     topic_metadata:
       name: /servo_node/delta_twist_cmds
       offered_qos_profiles:
@@ -187,7 +234,7 @@ rosbag2_bagfile_information:
       type: geometry_msgs/msg/TwistStamped
       type_description_hash: 
         RIHS01_5f0fcd4f81d5d06ad9b4c4c63e3ea51b82d6ae4d0558f1d475229b1121db6f64
-  - message_count: 41
+  - message_count: 65
     topic_metadata:
       name: /franka_gripper/width_command
       offered_qos_profiles:

@@ -3,24 +3,25 @@ rosbag2_bagfile_information:
   compression_mode: ''
   custom_data:
     taksie_metadata: '{"task": "open_drawer", "seed": 1068795868, "instruction": "open
-      the drawer", "operator_speed": 1.566, "source": "scripted", "success": true,
-      "counts": {"/camera/color/image_raw": 153, "/camera/color/camera_info": 153,
-      "/joint_states": 153, "/franka_robot_state_broadcaster/current_pose": 306, "/franka_gripper/joint_states":
-      77, "/target_pose": 0, "/servo_node/delta_twist_cmds": 138, "/franka_gripper/width_command":
-      47, "/instruction": 1, "/episode/metadata": 1}, "messages": 1029, "duration_s":
-      5.1000000000000005, "storage": "sqlite3"}'
+      the drawer", "operator_speed": 1.566, "operator_style": "human", "source": "scripted",
+      "success": true, "counts": {"/camera/color/image_raw": 153, "/camera/color/camera_info":
+      153, "/wrist_camera/color/image_raw": 153, "/wrist_camera/color/camera_info":
+      153, "/joint_states": 153, "/franka_robot_state_broadcaster/current_pose": 306,
+      "/franka_gripper/joint_states": 77, "/target_pose": 0, "/servo_node/delta_twist_cmds":
+      138, "/franka_gripper/width_command": 47, "/instruction": 1, "/episode/metadata":
+      1}, "messages": 1335, "duration_s": 5.1000000000000005, "storage": "sqlite3"}'
   duration:
     nanoseconds: 5100000000
   files:
   - duration:
       nanoseconds: 5100000000
-    message_count: 1030
-    path: 20261213_092056_open_drawer_1068795868.db3
+    message_count: 1336
+    path: 20261215_201343_open_drawer_1068795868.db3
     starting_time:
       nanoseconds_since_epoch: 1166666667
-  message_count: 1030
+  message_count: 1336
   relative_file_paths:
-  - 20261213_092056_open_drawer_1068795868.db3
+  - 20261215_201343_open_drawer_1068795868.db3
   ros_distro: rosbags
   starting_time:
     nanoseconds_since_epoch: 1166666667
@@ -52,6 +53,52 @@ rosbag2_bagfile_information:
   - message_count: 153
     topic_metadata:
       name: /camera/color/camera_info
+      offered_qos_profiles:
+      - avoid_ros_namespace_conventions: false
+        deadline:
+          nsec: 854775807
+          sec: 9223372036
+        depth: 5
+        durability: volatile
+        history: keep_last
+        lifespan:
+          nsec: 854775807
+          sec: 9223372036
+        liveliness: automatic
+        liveliness_lease_duration:
+          nsec: 854775807
+          sec: 9223372036
+        reliability: best_effort
+      serialization_format: cdr
+      type: sensor_msgs/msg/CameraInfo
+      type_description_hash: 
+        RIHS01_b3dfd68ff46c9d56c80fd3bd4ed22c7a4ddce8c8348f2f59c299e73118e7e275
+  - message_count: 153
+    topic_metadata:
+      name: /wrist_camera/color/image_raw
+      offered_qos_profiles:
+      - avoid_ros_namespace_conventions: false
+        deadline:
+          nsec: 854775807
+          sec: 9223372036
+        depth: 5
+        durability: volatile
+        history: keep_last
+        lifespan:
+          nsec: 854775807
+          sec: 9223372036
+        liveliness: automatic
+        liveliness_lease_duration:
+          nsec: 854775807
+          sec: 9223372036
+        reliability: best_effort
+      serialization_format: cdr
+      type: sensor_msgs/msg/Image
+      type_description_hash: 
+        RIHS01_d31d41a9a4c4bc8eae9be757b0beed306564f7526c88ea6a4588fb9582527d47
+  - message_count: 153
+    topic_metadata:
+      name: /wrist_camera/color/camera_info
       offered_qos_profiles:
       - avoid_ros_namespace_conventions: false
         deadline:

@@ -2,31 +2,32 @@ rosbag2_bagfile_information:
   compression_format: ''
   compression_mode: ''
   custom_data:
-    taksie_metadata: '{"task": "rotate_pink_block_right", "seed": 1032429498, "instruction":
-      "rotate the pink block to the right", "operator_speed": 1.051, "source": "scripted",
-      "success": true, "counts": {"/camera/color/image_raw": 177, "/camera/color/camera_info":
-      177, "/joint_states": 177, "/franka_robot_state_broadcaster/current_pose": 354,
-      "/franka_gripper/joint_states": 89, "/target_pose": 0, "/servo_node/delta_twist_cmds":
-      162, "/franka_gripper/width_command": 55, "/instruction": 1, "/episode/metadata":
-      1}, "messages": 1193, "duration_s": 5.9, "storage": "mcap"}'
+    taksie_metadata: '{"task": "turn_on_led", "seed": 1072418205, "instruction": "press
+      the button to turn on the led", "operator_speed": 0.705, "operator_style": "human",
+      "source": "scripted", "success": true, "counts": {"/camera/color/image_raw":
+      146, "/camera/color/camera_info": 146, "/wrist_camera/color/image_raw": 146,
+      "/wrist_camera/color/camera_info": 146, "/joint_states": 146, "/franka_robot_state_broadcaster/current_pose":
+      292, "/franka_gripper/joint_states": 73, "/target_pose": 0, "/servo_node/delta_twist_cmds":
+      131, "/franka_gripper/width_command": 44, "/instruction": 1, "/episode/metadata":
+      1}, "messages": 1272, "duration_s": 4.8666666670000005, "storage": "sqlite3"}'
   duration:
-    nanoseconds: 5900000000
+    nanoseconds: 4866666667
   files:
   - duration:
-      nanoseconds: 5900000000
-    message_count: 1194
-    path: 20261213_092113_rotate_pink_block_right_1032429498.mcap
+      nanoseconds: 4866666667
+    message_count: 1273
+    path: 20261215_201348_turn_on_led_1072418205.db3
     starting_time:
-      nanoseconds_since_epoch: 1166666667
-  message_count: 1194
+      nanoseconds_since_epoch: 12400000000
+  message_count: 1273
   relative_file_paths:
-  - 20261213_092113_rotate_pink_block_right_1032429498.mcap
+  - 20261215_201348_turn_on_led_1072418205.db3
   ros_distro: rosbags
   starting_time:
-    nanoseconds_since_epoch: 1166666667
-  storage_identifier: mcap
+    nanoseconds_since_epoch: 12400000000
+  storage_identifier: sqlite3
   topics_with_message_count:
-  - message_count: 177
+  - message_count: 146
     topic_metadata:
       name: /camera/color/image_raw
       offered_qos_profiles:
@@ -49,7 +50,7 @@ rosbag2_bagfile_information:
       type: sensor_msgs/msg/Image
       type_description_hash: 
         RIHS01_d31d41a9a4c4bc8eae9be757b0beed306564f7526c88ea6a4588fb9582527d47
-  - message_count: 177
+  - message_count: 146
     topic_metadata:
       name: /camera/color/camera_info
       offered_qos_profiles:
@@ -72,7 +73,53 @@ rosbag2_bagfile_information:
       type: sensor_msgs/msg/CameraInfo
       type_description_hash: 
         RIHS01_b3dfd68ff46c9d56c80fd3bd4ed22c7a4ddce8c8348f2f59c299e73118e7e275
-  - message_count: 177
+  - message_count: 146
+    topic_metadata:
+      name: /wrist_camera/color/image_raw
+      offered_qos_profiles:
+      - avoid_ros_namespace_conventions: false
+        deadline:
+          nsec: 854775807
+          sec: 9223372036
+        depth: 5
+        durability: volatile
+        history: keep_last
+        lifespan:
+          nsec: 854775807
+          sec: 9223372036
+        liveliness: automatic
+        liveliness_lease_duration:
+          nsec: 854775807
+          sec: 9223372036
+        reliability: best_effort
+      serialization_format: cdr
+      type: sensor_msgs/msg/Image
+      type_description_hash: 
+        RIHS01_d31d41a9a4c4bc8eae9be757b0beed306564f7526c88ea6a4588fb9582527d47
+  - message_count: 146
+    topic_metadata:
+      name: /wrist_camera/color/camera_info
+      offered_qos_profiles:
+      - avoid_ros_namespace_conventions: false
+        deadline:
+          nsec: 854775807
+          sec: 9223372036
+        depth: 5
+        durability: volatile
+        history: keep_last
+        lifespan:
+          nsec: 854775807
+          sec: 9223372036
+        liveliness: automatic
+        liveliness_lease_duration:
+          nsec: 854775807
+          sec: 9223372036
+        reliability: best_effort
+      serialization_format: cdr
+      type: sensor_msgs/msg/CameraInfo
+      type_description_hash: 
+        RIHS01_b3dfd68ff46c9d56c80fd3bd4ed22c7a4ddce8c8348f2f59c299e73118e7e275
+  - message_count: 146
     topic_metadata:
       name: /joint_states
       offered_qos_profiles:
@@ -95,7 +142,7 @@ rosbag2_bagfile_information:
       type: sensor_msgs/msg/JointState
       type_description_hash: 
         RIHS01_a13ee3a330e346c9d87b5aa18d24e11690752bd33a0350f11c5882bc9179260e
-  - message_count: 354
+  - message_count: 292
     topic_metadata:
       name: /franka_robot_state_broadcaster/current_pose
       offered_qos_profiles:
@@ -118,7 +165,7 @@ rosbag2_bagfile_information:
       type: geometry_msgs/msg/PoseStamped
       type_description_hash: 
         RIHS01_10f3786d7d40fd2b54367835614bff85d4ad3b5dab62bf8bca0cc232d73b4cd8
-  - message_count: 89
+  - message_count: 73
     topic_metadata:
       name: /franka_gripper/joint_states
       offered_qos_profiles:
@@ -164,7 +211,7 @@ rosbag2_bagfile_information:
       type: geometry_msgs/msg/PoseStamped
       type_description_hash: 
         RIHS01_10f3786d7d40fd2b54367835614bff85d4ad3b5dab62bf8bca0cc232d73b4cd8
-  - message_count: 162
+  - message_count: 131
     topic_metadata:
       name: /servo_node/delta_twist_cmds
       offered_qos_profiles:
@@ -187,7 +234,7 @@ rosbag2_bagfile_information:
       type: geometry_msgs/msg/TwistStamped
       type_description_hash: 
         RIHS01_5f0fcd4f81d5d06ad9b4c4c63e3ea51b82d6ae4d0558f1d475229b1121db6f64
-  - message_count: 55
+  - message_count: 44
     topic_metadata:
       name: /franka_gripper/width_command
       offered_qos_profiles:

@@ -2,31 +2,32 @@ rosbag2_bagfile_information:
   compression_format: ''
   compression_mode: ''
   custom_data:
-    taksie_metadata: '{"task": "move_slider_left", "seed": 2067670787, "instruction":
-      "move the sliding door to the left", "operator_speed": 1.057, "source": "scripted",
-      "success": true, "counts": {"/camera/color/image_raw": 139, "/camera/color/camera_info":
-      139, "/joint_states": 139, "/franka_robot_state_broadcaster/current_pose": 278,
-      "/franka_gripper/joint_states": 70, "/target_pose": 0, "/servo_node/delta_twist_cmds":
-      124, "/franka_gripper/width_command": 42, "/instruction": 1, "/episode/metadata":
-      1}, "messages": 933, "duration_s": 4.6333333340000005, "storage": "sqlite3"}'
+    taksie_metadata: '{"task": "lift_blue_block_table", "seed": 565495010, "instruction":
+      "lift the blue block from the table", "operator_speed": 1.078, "operator_style":
+      "human", "source": "scripted", "success": true, "counts": {"/camera/color/image_raw":
+      140, "/camera/color/camera_info": 140, "/wrist_camera/color/image_raw": 140,
+      "/wrist_camera/color/camera_info": 140, "/joint_states": 140, "/franka_robot_state_broadcaster/current_pose":
+      280, "/franka_gripper/joint_states": 70, "/target_pose": 0, "/servo_node/delta_twist_cmds":
+      125, "/franka_gripper/width_command": 42, "/instruction": 1, "/episode/metadata":
+      1}, "messages": 1219, "duration_s": 4.666666667, "storage": "sqlite3"}'
   duration:
-    nanoseconds: 4633333334
+    nanoseconds: 4666666667
   files:
   - duration:
-      nanoseconds: 4633333334
-    message_count: 934
-    path: 20261213_092057_move_slider_left_2067670787.db3
+      nanoseconds: 4666666667
+    message_count: 1220
+    path: 20261215_201354_lift_blue_block_table_565495010.db3
     starting_time:
-      nanoseconds_since_epoch: 7033333333
-  message_count: 934
+      nanoseconds_since_epoch: 23200000000
+  message_count: 1220
   relative_file_paths:
-  - 20261213_092057_move_slider_left_2067670787.db3
+  - 20261215_201354_lift_blue_block_table_565495010.db3
   ros_distro: rosbags
   starting_time:
-    nanoseconds_since_epoch: 7033333333
+    nanoseconds_since_epoch: 23200000000
   storage_identifier: sqlite3
   topics_with_message_count:
-  - message_count: 139
+  - message_count: 140
     topic_metadata:
       name: /camera/color/image_raw
       offered_qos_profiles:
@@ -49,7 +50,7 @@ rosbag2_bagfile_information:
       type: sensor_msgs/msg/Image
       type_description_hash: 
         RIHS01_d31d41a9a4c4bc8eae9be757b0beed306564f7526c88ea6a4588fb9582527d47
-  - message_count: 139
+  - message_count: 140
     topic_metadata:
       name: /camera/color/camera_info
       offered_qos_profiles:
@@ -72,7 +73,53 @@ rosbag2_bagfile_information:
       type: sensor_msgs/msg/CameraInfo
       type_description_hash: 
         RIHS01_b3dfd68ff46c9d56c80fd3bd4ed22c7a4ddce8c8348f2f59c299e73118e7e275
-  - message_count: 139
+  - message_count: 140
+    topic_metadata:
+      name: /wrist_camera/color/image_raw
+      offered_qos_profiles:
+      - avoid_ros_namespace_conventions: false
+        deadline:
+          nsec: 854775807
+          sec: 9223372036
+        depth: 5
+        durability: volatile
+        history: keep_last
+        lifespan:
+          nsec: 854775807
+          sec: 9223372036
+        liveliness: automatic
+        liveliness_lease_duration:
+          nsec: 854775807
+          sec: 9223372036
+        reliability: best_effort
+      serialization_format: cdr
+      type: sensor_msgs/msg/Image
+      type_description_hash: 
+        RIHS01_d31d41a9a4c4bc8eae9be757b0beed306564f7526c88ea6a4588fb9582527d47
+  - message_count: 140
+    topic_metadata:
+      name: /wrist_camera/color/camera_info
+      offered_qos_profiles:
+      - avoid_ros_namespace_conventions: false
+        deadline:
+          nsec: 854775807
+          sec: 9223372036
+        depth: 5
+        durability: volatile
+        history: keep_last
+        lifespan:
+          nsec: 854775807
+          sec: 9223372036
+        liveliness: automatic
+        liveliness_lease_duration:
+          nsec: 854775807
+          sec: 9223372036
+        reliability: best_effort
+      serialization_format: cdr
+      type: sensor_msgs/msg/CameraInfo
+      type_description_hash: 
+        RIHS01_b3dfd68ff46c9d56c80fd3bd4ed22c7a4ddce8c8348f2f59c299e73118e7e275
+  - message_count: 140
     topic_metadata:
       name: /joint_states
       offered_qos_profiles:
@@ -95,7 +142,7 @@ rosbag2_bagfile_information:
       type: sensor_msgs/msg/JointState
       type_description_hash: 
         RIHS01_a13ee3a330e346c9d87b5aa18d24e11690752bd33a0350f11c5882bc9179260e
-  - message_count: 278
+  - message_count: 280
     topic_metadata:
       name: /franka_robot_state_broadcaster/current_pose
       offered_qos_profiles:
@@ -164,7 +211,7 @@ rosbag2_bagfile_information:
       type: geometry_msgs/msg/PoseStamped
       type_description_hash: 
         RIHS01_10f3786d7d40fd2b54367835614bff85d4ad3b5dab62bf8bca0cc232d73b4cd8
-  - message_count: 124
+  - message_count: 125
     topic_metadata:
       name: /servo_node/delta_twist_cmds
       offered_qos_profiles:
