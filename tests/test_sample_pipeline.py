@@ -106,3 +106,18 @@ def test_sim_check_rolls_the_committed_policy_out_toward_keyframes(tmp_path):
     assert 0.0 <= summary['ci95'][0] <= summary['rate'] <= summary['ci95'][1] <= 1.0
     bad = ros2run('taksie_bringup', 'sim_check', '--demos', SAMPLE, '--tasks', 'open_the_pod_bay_doors')
     assert bad.returncode == 2 and 'unknown task' in bad.stderr
+
+
+def test_sim_check_follows_the_committed_generators_subgoals(tmp_path):
+    """TaKSIE in one process: the generator's planner makes the first subgoal from the start frame
+    and a new one whenever the evaluator asks (here: stale after 5 steps)."""
+    out = tmp_path / 'generated'
+    run = ros2run('taksie_bringup', 'sim_check', '--demos', SAMPLE, '--goals', 'generated', '--per-task', '1',
+                  '--tasks', 'turn_on_led', '--steps', '12', '--lambda', '5', '--generator-steps', '2', '--out', out)
+    assert run.returncode == 0, run.stderr[-2000:]
+    [row] = [json.loads(line) for line in (out / 'results.jsonl').read_text().splitlines()]
+    assert row['task'] == 'turn_on_led' and row['steps'] <= 12
+    assert row['subgoals'] >= 2  # the first, and at least one the stale evaluator asked for
+    missing = ros2run('taksie_bringup', 'sim_check', '--demos', SAMPLE, '--goals', 'generated',
+                      '--generator', tmp_path / 'nowhere')
+    assert missing.returncode == 1 and 'nowhere' in missing.stderr

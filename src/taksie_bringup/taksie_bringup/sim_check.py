@@ -10,7 +10,9 @@ precondition: a block in the hand). Then every control step (1/15 s of physics) 
 camera and runs `PolicyStep`, the policy node's own control step (model, chunk averaging, safety
 filter), and commands the pose target and the gripper. Goals: the demo's keyframes advanced by
 the `ProgressEvaluator` (`keyframes`, as gt_subgoals; picked by `--keyframe-rule`, the released
-rule by default) or its final frame (`final`, as gt_final).
+rule by default), its final frame (`final`, as gt_final), or TaKSIE's own subgoals (`generated`:
+the generator's `SubgoalPlanner` on the demo's instruction, a new subgoal from the current frame
+whenever the evaluator asks for one, as the generator node makes them; `--generator`).
 `replay` sends the demo's own action labels instead: the check of the action interface (do the
 labels, executed the way the policy's actions are, reproduce the demonstration?); it runs every
 label, and success means the detector fired on the way.
@@ -37,7 +39,10 @@ import torch
 from taksie_common import tasks
 from taksie_demos.operator import PRELUDE_TASKS, Operator, Style, arrange
 from taksie_evaluator.core import EvaluatorConfig, ProgressEvaluator
+from taksie_generator.core import SamplingConfig, SubgoalPlanner, text_encoder_for
+from taksie_generator.model import load_generator
 from taksie_learning import episodes, representation, subgoals
+from taksie_learning.checkpoint import CheckpointError
 from taksie_policy.core import EXECUTION, EXECUTIONS, PolicyRunner, PolicyStep, SafetyConfig, UnsafeAction, gripper_state, safe_target
 from taksie_policy.model import load_policy
 from taksie_sim_bridge.core import POSE_CONTROLS, Bridge, BridgeConfig, Mode
@@ -66,6 +71,7 @@ class Setup:
     keyframe_rule: str = 'released'
     interval: int = 16
     image_delay: int = 0  # control steps the policy's camera frames lag the arm's state
+    planner: SubgoalPlanner | None = None  # goals 'generated'
 
 
 def run_prelude(bridge: Bridge, operator: Operator, ticks: int) -> bool:
@@ -113,7 +119,12 @@ def rollout(s: Setup, demo: episodes.Episode, keyframes: np.ndarray | None) -> d
                 'reason': 'cannot set up the start scene'}
     bridge.set_task(task)
     task_def, scene0 = tasks.get(task), bridge.scene_state()
-    goal_index, goal = 0, (keyframes[0] if s.goals == 'keyframes' else demo.frames[-1])
+    if s.goals == 'generated':
+        s.planner.begin(demo.instruction)
+        goal = s.planner.next(world.render()).image
+    else:
+        goal = keyframes[0] if s.goals == 'keyframes' else demo.frames[-1]
+    goal_index = 0
     if s.evaluator is not None:
         s.evaluator.set_subgoal(goal)
     if s.policy is not None:
@@ -128,7 +139,11 @@ def rollout(s: Setup, demo: episodes.Episode, keyframes: np.ndarray | None) -> d
         frames.append(frame)
         if s.evaluator is not None and t:  # the evaluator judges the frame the policy is about to see
             verdict = s.evaluator.observe(frame, t / CONTROL_RATE)
-            if verdict and verdict.request and goal_index < len(keyframes) - 1:
+            if verdict and verdict.request and s.goals == 'generated':
+                goal_index += 1
+                goal = s.planner.next(frame).image
+                s.evaluator.set_subgoal(goal)
+            elif verdict and verdict.request and goal_index < len(keyframes) - 1:
                 goal_index += 1
                 goal = keyframes[goal_index]
                 s.evaluator.set_subgoal(goal)
@@ -228,7 +243,11 @@ _WORKER: dict = {}
 
 def _init_worker(args) -> None:
     torch.set_num_threads(1)
-    encoder = representation.load_encoder(args.encoder) if args.goals == 'keyframes' else None
+    encoder = representation.load_encoder(args.encoder) if args.goals in ('keyframes', 'generated') else None
+    planner = None
+    if args.goals == 'generated':
+        model = load_generator(args.generator)
+        planner = SubgoalPlanner(model, encoder, text_encoder_for(model.config), SamplingConfig(steps=args.generator_steps))
     safety = SafetyConfig(max_step=args.max_step)
     policy = None
     if args.goals != 'replay':
@@ -243,14 +262,14 @@ def _init_worker(args) -> None:
     evaluator = (ProgressEvaluator(encoder, EvaluatorConfig(lam=args.lam, control_rate=CONTROL_RATE))
                  if encoder is not None else None)
     _WORKER['setup'] = Setup(bridge, args.goals, policy, evaluator, encoder, args.steps, safety, args.integrate,
-                             args.keyframe_rule, args.interval, args.image_delay)
+                             args.keyframe_rule, args.interval, args.image_delay, planner)
 
 
 def _run_one(demo: episodes.Episode) -> dict:
     s: Setup = _WORKER['setup']
     started = time.monotonic()
     keyframes = (demo.frames[subgoals.select(s.keyframe_rule, s.encoder.embed, demo.frames, s.interval, demo)]
-                 if s.encoder else None)
+                 if s.goals == 'keyframes' else None)
     row = rollout(s, demo, keyframes)
     row['wall_s'] = round(time.monotonic() - started, 1)
     return row
@@ -273,9 +292,13 @@ def choose(eps: list, wanted: set, per_task: int) -> list:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     ap.add_argument('--demos', type=Path, default=Path('bags/eval'))
-    ap.add_argument('--goals', choices=('keyframes', 'final', 'replay'), default='final')
+    ap.add_argument('--goals', choices=('keyframes', 'final', 'replay', 'generated'), default='final')
     ap.add_argument('--policy', type=Path, default=Path('checkpoints/policy'))
     ap.add_argument('--encoder', type=Path, default=Path('checkpoints/representation'))
+    ap.add_argument('--generator', type=Path, default=Path('checkpoints/generator'),
+                    help='generated goals: the subgoal generator checkpoint (trained with --encoder)')
+    ap.add_argument('--generator-steps', type=int, default=SamplingConfig.steps,
+                    help='generated goals: DDIM steps per subgoal, as the generator node\'s steps')
     ap.add_argument('--lambda', dest='lam', type=int, default=60, help='steps a keyframe may be held')
     ap.add_argument('--keyframe-rule', choices=subgoals.RULES, default='released',
                     help='keyframes: how a demo\'s keyframes are picked (select_subgoals --rule)')
@@ -321,9 +344,12 @@ def main(argv=None) -> int:
         eps = episodes.load_all(args.demos, log=lambda m: print(m, file=sys.stderr))
         if args.goals != 'replay' and load_policy(args.policy).config.goal != 'image':
             ap.exit(2, f'sim_check: error: {args.policy} is not goal-image conditioned\n')
-        if args.goals == 'keyframes':
-            representation.load_encoder(args.encoder)
-    except (episodes.EpisodeError, ValueError, OSError) as err:
+        if args.goals in ('keyframes', 'generated'):
+            encoder = representation.load_encoder(args.encoder)
+        if args.goals == 'generated':
+            model = load_generator(args.generator)
+            SubgoalPlanner(model, encoder, text_encoder_for(model.config))  # refuses a mismatched encoder
+    except (episodes.EpisodeError, CheckpointError, ValueError, OSError) as err:
         ap.exit(1, f'sim_check: error: {err}\n')
     demos = choose(eps, wanted, args.per_task)
     if not demos:

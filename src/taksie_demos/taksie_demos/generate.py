@@ -1,7 +1,8 @@
 """`ros2 run taksie_demos generate`: scripted demonstrations of every task, recorded as bags.
 
     ros2 run taksie_demos generate --out bags/sim --per-task 10 [--tasks open_drawer ...]
-        [--workers 2] [--seed 0] [--storage sqlite3|mcap] [--size 96] [--style human|steady|scripted] [--dart 0.02]
+        [--workers 2] [--seed 0] [--storage sqlite3|mcap] [--size 96] [--wrist-size 96] [--style human|steady|scripted]
+        [--dart 0.02]
 
 Each worker process runs a whole graph on its own ROS domain: the sim bridge (fast mode), the
 teleop node, the recorder and the scripted operator, talking over Fast DDS as on a real session.
@@ -60,7 +61,8 @@ def reserve_domains(count: int, lock_dir: Path = Path(tempfile.gettempdir())) ->
     raise RuntimeError(f'no {count} free ROS domains in {DOMAIN_BASE}..{DOMAIN_LIMIT - 1}: other generate runs hold them')
 
 
-def run_worker(jobs: list, out: Path, storage: str, size: int, style: str, dart: float, results: Path) -> None:
+def run_worker(jobs: list, out: Path, storage: str, size: int, style: str, dart: float, results: Path,
+               wrist: int = 96) -> None:
     """Inside a worker process: the graph, then each job in turn (results as JSON lines)."""
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
@@ -76,7 +78,9 @@ def run_worker(jobs: list, out: Path, storage: str, size: int, style: str, dart:
     sim_time = Parameter('use_sim_time', value=True)
     bridge = SimBridgeNode(parameter_overrides=[
         Parameter('real_time_factor', value=0.0), Parameter('camera_width', value=size),
-        Parameter('camera_height', value=size), Parameter('twist_noise', value=dart)])
+        Parameter('camera_height', value=size), Parameter('twist_noise', value=dart),
+        Parameter('wrist_camera', value=bool(wrist))] + ([Parameter('wrist_camera_width', value=wrist),
+                                                          Parameter('wrist_camera_height', value=wrist)] if wrist else []))
     # The scripted operator's "device" speaks m/s and rad/s, as a VR controller does.
     teleop = TeleopNode(parameter_overrides=[sim_time] + [
         Parameter(k, value=v) for k, v in VR_DEVICE.items()])
@@ -140,6 +144,8 @@ def main(argv=None) -> None:
     parser.add_argument('--seed', type=int, default=0)
     parser.add_argument('--storage', choices=('sqlite3', 'mcap'), default='sqlite3')
     parser.add_argument('--size', type=int, default=96, help='camera width and height (px)')
+    parser.add_argument('--wrist-size', type=int, default=96, metavar='PX',
+                        help='hand camera width and height (px); 0: no hand camera in the bags')
     parser.add_argument('--style', choices=STYLES, default='human',
                         help="the scripted operator: 'human' (varied pace, pauses, tremor, detours), "
                              "'steady' (the same scenes and plans at one pace, none of that) or 'scripted' "
@@ -152,12 +158,14 @@ def main(argv=None) -> None:
     args = parser.parse_args(argv)
     if args.worker_jobs:
         run_worker(json.loads(args.worker_jobs.read_text()), args.out, args.storage, args.size,
-                   args.style, args.dart, args.worker_results)
+                   args.style, args.dart, args.worker_results, args.wrist_size)
         return
     for name in args.tasks:
         tasks.get(name)
     if args.per_task < 1 or args.workers < 1:
         parser.error('--per-task and --workers must be at least 1')
+    if args.wrist_size and not 16 <= args.wrist_size <= 2048:
+        parser.error('--wrist-size must be 0 or 16..2048 px')
     if not 0.0 <= args.dart <= 0.1:
         parser.error('--dart must lie in [0, 0.1] m/s')
     args.out.mkdir(parents=True, exist_ok=True)
@@ -195,7 +203,8 @@ def main(argv=None) -> None:
                    ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
         procs.append(subprocess.Popen(
             [sys.executable, '-m', 'taksie_demos.generate', '--out', str(args.out),
-             '--storage', args.storage, '--size', str(args.size), '--style', args.style, '--dart', str(args.dart),
+             '--storage', args.storage, '--size', str(args.size), '--wrist-size', str(args.wrist_size),
+             '--style', args.style, '--dart', str(args.dart),
              '--worker-jobs', str(jobs_file), '--worker-results', str(results_file)], env=env))
     codes = [p.wait() for p in procs]
     for _, lock in domains:
@@ -205,7 +214,7 @@ def main(argv=None) -> None:
     kept = sorted((r for r in records if r['success']), key=lambda r: (r['task'], r['index']))
     discarded = [r for r in records if not r['success']]
     manifest = {'seed': args.seed, 'per_task': args.per_task, 'style': args.style, 'dart': args.dart, 'storage': args.storage,
-                'camera_size': args.size, 'wall_seconds': round(wall, 1), 'workers': args.workers,
+                'camera_size': args.size, 'wrist_camera_size': args.wrist_size, 'wall_seconds': round(wall, 1), 'workers': args.workers,
                 'demos': kept, 'discarded': discarded}
     (args.out / 'manifest.json').write_text(json.dumps(manifest, indent=1) + '\n')
     stats = statistics(kept, discarded)

@@ -5,29 +5,29 @@ rosbag2_bagfile_information:
     taksie_metadata: '{"task": "turn_on_lightbulb", "seed": 1697854671, "instruction":
       "move the switch to turn on the light bulb", "operator_speed": 1.146, "operator_style":
       "human", "source": "scripted", "success": true, "counts": {"/camera/color/image_raw":
-      152, "/camera/color/camera_info": 152, "/wrist_camera/color/image_raw": 152,
-      "/wrist_camera/color/camera_info": 152, "/joint_states": 152, "/franka_robot_state_broadcaster/current_pose":
-      152, "/franka_gripper/joint_states": 76, "/target_pose": 0, "/servo_node/delta_twist_cmds":
-      137, "/franka_gripper/width_command": 46, "/instruction": 1, "/episode/metadata":
-      1}, "messages": 1173, "duration_s": 5.066666667000001, "storage": "mcap"}'
+      137, "/camera/color/camera_info": 137, "/wrist_camera/color/image_raw": 0, "/wrist_camera/color/camera_info":
+      0, "/joint_states": 137, "/franka_robot_state_broadcaster/current_pose": 274,
+      "/franka_gripper/joint_states": 68, "/target_pose": 0, "/servo_node/delta_twist_cmds":
+      122, "/franka_gripper/width_command": 41, "/instruction": 1, "/episode/metadata":
+      1}, "messages": 918, "duration_s": 4.566666667000001, "storage": "mcap"}'
   duration:
-    nanoseconds: 5066666667
+    nanoseconds: 4566666667
   files:
   - duration:
-      nanoseconds: 5066666667
-    message_count: 1174
-    path: 20261215_201406_turn_on_lightbulb_1697854671.mcap
+      nanoseconds: 4566666667
+    message_count: 919
+    path: 20261215_202837_turn_on_lightbulb_1697854671.mcap
     starting_time:
-      nanoseconds_since_epoch: 8800000000
-  message_count: 1174
+      nanoseconds_since_epoch: 7800000000
+  message_count: 919
   relative_file_paths:
-  - 20261215_201406_turn_on_lightbulb_1697854671.mcap
+  - 20261215_202837_turn_on_lightbulb_1697854671.mcap
   ros_distro: rosbags
   starting_time:
-    nanoseconds_since_epoch: 8800000000
+    nanoseconds_since_epoch: 7800000000
   storage_identifier: mcap
   topics_with_message_count:
-  - message_count: 152
+  - message_count: 137
     topic_metadata:
       name: /camera/color/image_raw
       offered_qos_profiles:
@@ -50,7 +50,7 @@ rosbag2_bagfile_information:
       type: sensor_msgs/msg/Image
       type_description_hash: 
         RIHS01_d31d41a9a4c4bc8eae9be757b0beed306564f7526c88ea6a4588fb9582527d47
-  - message_count: 152
+  - message_count: 137
     topic_metadata:
       name: /camera/color/camera_info
       offered_qos_profiles:
@@ -73,7 +73,7 @@ rosbag2_bagfile_information:
       type: sensor_msgs/msg/CameraInfo
       type_description_hash: 
         RIHS01_b3dfd68ff46c9d56c80fd3bd4ed22c7a4ddce8c8348f2f59c299e73118e7e275
-  - message_count: 152
+  - message_count: 0
     topic_metadata:
       name: /wrist_camera/color/image_raw
       offered_qos_profiles:
@@ -96,7 +96,7 @@ rosbag2_bagfile_information:
       type: sensor_msgs/msg/Image
       type_description_hash: 
         RIHS01_d31d41a9a4c4bc8eae9be757b0beed306564f7526c88ea6a4588fb9582527d47
-  - message_count: 152
+  - message_count: 0
     topic_metadata:
       name: /wrist_camera/color/camera_info
       offered_qos_profiles:
@@ -119,7 +119,7 @@ rosbag2_bagfile_information:
       type: sensor_msgs/msg/CameraInfo
       type_description_hash: 
         RIHS01_b3dfd68ff46c9d56c80fd3bd4ed22c7a4ddce8c8348f2f59c299e73118e7e275
-  - message_count: 152
+  - message_count: 137
     topic_metadata:
       name: /joint_states
       offered_qos_profiles:
@@ -142,7 +142,7 @@ rosbag2_bagfile_information:
       type: sensor_msgs/msg/JointState
       type_description_hash: 
         RIHS01_a13ee3a330e346c9d87b5aa18d24e11690752bd33a0350f11c5882bc9179260e
-  - message_count: 152
+  - message_count: 274
     topic_metadata:
       name: /franka_robot_state_broadcaster/current_pose
       offered_qos_profiles:
@@ -165,7 +165,7 @@ rosbag2_bagfile_information:
       type: geometry_msgs/msg/PoseStamped
       type_description_hash: 
         RIHS01_10f3786d7d40fd2b54367835614bff85d4ad3b5dab62bf8bca0cc232d73b4cd8
-  - message_count: 76
+  - message_count: 68
     topic_metadata:
       name: /franka_gripper/joint_states
       offered_qos_profiles:
@@ -211,7 +211,7 @@ rosbag2_bagfile_information:
       type: geometry_msgs/msg/PoseStamped
       type_description_hash: 
         RIHS01_10f3786d7d40fd2b54367835614bff85d4ad3b5dab62bf8bca0cc232d73b4cd8
-  - message_count: 137
+  - message_count: 122
     topic_metadata:
       name: /servo_node/delta_twist_cmds
       offered_qos_profiles:
@@ -234,7 +234,7 @@ rosbag2_bagfile_information:
       type: geometry_msgs/msg/TwistStamped
       type_description_hash: 
         RIHS01_5f0fcd4f81d5d06ad9b4c4c63e3ea51b82d6ae4d0558f1d475229b1121db6f64
-  - message_count: 46
+  - message_count: 41
     topic_metadata:
       name: /franka_gripper/width_command
       offered_qos_profiles:

@@ -2,32 +2,32 @@ rosbag2_bagfile_information:
   compression_format: ''
   compression_mode: ''
   custom_data:
-    taksie_metadata: '{"task": "stack_block", "seed": 1092489525, "instruction": "stack
-      the blocks on top of each other", "operator_speed": 1.338, "operator_style":
-      "human", "source": "scripted", "success": true, "counts": {"/camera/color/image_raw":
-      164, "/camera/color/camera_info": 164, "/wrist_camera/color/image_raw": 164,
-      "/wrist_camera/color/camera_info": 164, "/joint_states": 164, "/franka_robot_state_broadcaster/current_pose":
-      328, "/franka_gripper/joint_states": 82, "/target_pose": 0, "/servo_node/delta_twist_cmds":
-      149, "/franka_gripper/width_command": 50, "/instruction": 1, "/episode/metadata":
-      1}, "messages": 1431, "duration_s": 5.466666667, "storage": "sqlite3"}'
+    taksie_metadata: '{"task": "open_drawer", "seed": 1068795868, "instruction": "open
+      the drawer", "operator_speed": 1.566, "operator_style": "human", "source": "scripted",
+      "success": true, "counts": {"/camera/color/image_raw": 149, "/camera/color/camera_info":
+      149, "/wrist_camera/color/image_raw": 0, "/wrist_camera/color/camera_info":
+      0, "/joint_states": 149, "/franka_robot_state_broadcaster/current_pose": 297,
+      "/franka_gripper/joint_states": 75, "/target_pose": 0, "/servo_node/delta_twist_cmds":
+      134, "/franka_gripper/width_command": 60, "/instruction": 1, "/episode/metadata":
+      1}, "messages": 1015, "duration_s": 4.95, "storage": "sqlite3"}'
   duration:
-    nanoseconds: 5466666667
+    nanoseconds: 4950000000
   files:
   - duration:
-      nanoseconds: 5466666667
-    message_count: 1432
-    path: 20261215_201357_stack_block_1092489525.db3
+      nanoseconds: 4950000000
+    message_count: 1016
+    path: 20261215_202822_open_drawer_1068795868.db3
     starting_time:
-      nanoseconds_since_epoch: 28600000000
-  message_count: 1432
+      nanoseconds_since_epoch: 1183333333
+  message_count: 1016
   relative_file_paths:
-  - 20261215_201357_stack_block_1092489525.db3
+  - 20261215_202822_open_drawer_1068795868.db3
   ros_distro: rosbags
   starting_time:
-    nanoseconds_since_epoch: 28600000000
+    nanoseconds_since_epoch: 1183333333
   storage_identifier: sqlite3
   topics_with_message_count:
-  - message_count: 164
+  - message_count: 149
     topic_metadata:
       name: /camera/color/image_raw
       offered_qos_profiles:
@@ -50,7 +50,7 @@ rosbag2_bagfile_information:
       type: sensor_msgs/msg/Image
       type_description_hash: 
         RIHS01_d31d41a9a4c4bc8eae9be757b0beed306564f7526c88ea6a4588fb9582527d47
-  - message_count: 164
+  - message_count: 149
     topic_metadata:
       name: /camera/color/camera_info
       offered_qos_profiles:
@@ -73,7 +73,7 @@ rosbag2_bagfile_information:
       type: sensor_msgs/msg/CameraInfo
       type_description_hash: 
         RIHS01_b3dfd68ff46c9d56c80fd3bd4ed22c7a4ddce8c8348f2f59c299e73118e7e275
-  - message_count: 164
+  - message_count: 0
     topic_metadata:
       name: /wrist_camera/color/image_raw
       offered_qos_profiles:
@@ -96,7 +96,7 @@ rosbag2_bagfile_information:
       type: sensor_msgs/msg/Image
       type_description_hash: 
         RIHS01_d31d41a9a4c4bc8eae9be757b0beed306564f7526c88ea6a4588fb9582527d47
-  - message_count: 164
+  - message_count: 0
     topic_metadata:
       name: /wrist_camera/color/camera_info
       offered_qos_profiles:
@@ -119,7 +119,7 @@ rosbag2_bagfile_information:
       type: sensor_msgs/msg/CameraInfo
       type_description_hash: 
         RIHS01_b3dfd68ff46c9d56c80fd3bd4ed22c7a4ddce8c8348f2f59c299e73118e7e275
-  - message_count: 164
+  - message_count: 149
     topic_metadata:
       name: /joint_states
       offered_qos_profiles:
@@ -142,7 +142,7 @@ rosbag2_bagfile_information:
       type: sensor_msgs/msg/JointState
       type_description_hash: 
         RIHS01_a13ee3a330e346c9d87b5aa18d24e11690752bd33a0350f11c5882bc9179260e
-  - message_count: 328
+  - message_count: 297
     topic_metadata:
       name: /franka_robot_state_broadcaster/current_pose
       offered_qos_profiles:
@@ -165,7 +165,7 @@ rosbag2_bagfile_information:
       type: geometry_msgs/msg/PoseStamped
       type_description_hash: 
         RIHS01_10f3786d7d40fd2b54367835614bff85d4ad3b5dab62bf8bca0cc232d73b4cd8
-  - message_count: 82
+  - message_count: 75
     topic_metadata:
       name: /franka_gripper/joint_states
       offered_qos_profiles:
@@ -211,7 +211,7 @@ rosbag2_bagfile_information:
       type: geometry_msgs/msg/PoseStamped
       type_description_hash: 
         RIHS01_10f3786d7d40fd2b54367835614bff85d4ad3b5dab62bf8bca0cc232d73b4cd8
-  - message_count: 149
+  - message_count: 134
     topic_metadata:
       name: /servo_node/delta_twist_cmds
       offered_qos_profiles:
@@ -234,7 +234,7 @@ rosbag2_bagfile_information:
       type: geometry_msgs/msg/TwistStamped
       type_description_hash: 
         RIHS01_5f0fcd4f81d5d06ad9b4c4c63e3ea51b82d6ae4d0558f1d475229b1121db6f64
-  - message_count: 50
+  - message_count: 60
     topic_metadata:
       name: /franka_gripper/width_command
       offered_qos_profiles:

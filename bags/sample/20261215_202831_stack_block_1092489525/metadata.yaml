@@ -2,32 +2,32 @@ rosbag2_bagfile_information:
   compression_format: ''
   compression_mode: ''
   custom_data:
-    taksie_metadata: '{"task": "rotate_pink_block_right", "seed": 1032429498, "instruction":
-      "rotate the pink block to the right", "operator_speed": 1.051, "operator_style":
+    taksie_metadata: '{"task": "stack_block", "seed": 1092489525, "instruction": "stack
+      the blocks on top of each other", "operator_speed": 1.338, "operator_style":
       "human", "source": "scripted", "success": true, "counts": {"/camera/color/image_raw":
-      207, "/camera/color/camera_info": 207, "/wrist_camera/color/image_raw": 207,
-      "/wrist_camera/color/camera_info": 207, "/joint_states": 207, "/franka_robot_state_broadcaster/current_pose":
-      207, "/franka_gripper/joint_states": 104, "/target_pose": 0, "/servo_node/delta_twist_cmds":
-      191, "/franka_gripper/width_command": 65, "/instruction": 1, "/episode/metadata":
-      1}, "messages": 1604, "duration_s": 6.9, "storage": "mcap"}'
+      167, "/camera/color/camera_info": 167, "/wrist_camera/color/image_raw": 0, "/wrist_camera/color/camera_info":
+      0, "/joint_states": 167, "/franka_robot_state_broadcaster/current_pose": 334,
+      "/franka_gripper/joint_states": 83, "/target_pose": 0, "/servo_node/delta_twist_cmds":
+      152, "/franka_gripper/width_command": 68, "/instruction": 1, "/episode/metadata":
+      1}, "messages": 1140, "duration_s": 5.566666667000001, "storage": "sqlite3"}'
   duration:
-    nanoseconds: 6900000000
+    nanoseconds: 5566666667
   files:
   - duration:
-      nanoseconds: 6900000000
-    message_count: 1605
-    path: 20261215_201402_rotate_pink_block_right_1032429498.mcap
+      nanoseconds: 5566666667
+    message_count: 1141
+    path: 20261215_202831_stack_block_1092489525.db3
     starting_time:
-      nanoseconds_since_epoch: 1166666667
-  message_count: 1605
+      nanoseconds_since_epoch: 28400000000
+  message_count: 1141
   relative_file_paths:
-  - 20261215_201402_rotate_pink_block_right_1032429498.mcap
+  - 20261215_202831_stack_block_1092489525.db3
   ros_distro: rosbags
   starting_time:
-    nanoseconds_since_epoch: 1166666667
-  storage_identifier: mcap
+    nanoseconds_since_epoch: 28400000000
+  storage_identifier: sqlite3
   topics_with_message_count:
-  - message_count: 207
+  - message_count: 167
     topic_metadata:
       name: /camera/color/image_raw
       offered_qos_profiles:
@@ -50,7 +50,7 @@ rosbag2_bagfile_information:
       type: sensor_msgs/msg/Image
       type_description_hash: 
         RIHS01_d31d41a9a4c4bc8eae9be757b0beed306564f7526c88ea6a4588fb9582527d47
-  - message_count: 207
+  - message_count: 167
     topic_metadata:
       name: /camera/color/camera_info
       offered_qos_profiles:
@@ -73,7 +73,7 @@ rosbag2_bagfile_information:
       type: sensor_msgs/msg/CameraInfo
       type_description_hash: 
         RIHS01_b3dfd68ff46c9d56c80fd3bd4ed22c7a4ddce8c8348f2f59c299e73118e7e275
-  - message_count: 207
+  - message_count: 0
     topic_metadata:
       name: /wrist_camera/color/image_raw
       offered_qos_profiles:
@@ -96,7 +96,7 @@ rosbag2_bagfile_information:
       type: sensor_msgs/msg/Image
       type_description_hash: 
         RIHS01_d31d41a9a4c4bc8eae9be757b0beed306564f7526c88ea6a4588fb9582527d47
-  - message_count: 207
+  - message_count: 0
     topic_metadata:
       name: /wrist_camera/color/camera_info
       offered_qos_profiles:
@@ -119,7 +119,7 @@ rosbag2_bagfile_information:
       type: sensor_msgs/msg/CameraInfo
       type_description_hash: 
         RIHS01_b3dfd68ff46c9d56c80fd3bd4ed22c7a4ddce8c8348f2f59c299e73118e7e275
-  - message_count: 207
+  - message_count: 167
     topic_metadata:
       name: /joint_states
       offered_qos_profiles:
@@ -142,7 +142,7 @@ rosbag2_bagfile_information:
       type: sensor_msgs/msg/JointState
       type_description_hash: 
         RIHS01_a13ee3a330e346c9d87b5aa18d24e11690752bd33a0350f11c5882bc9179260e
-  - message_count: 207
+  - message_count: 334
     topic_metadata:
       name: /franka_robot_state_broadcaster/current_pose
       offered_qos_profiles:
@@ -165,7 +165,7 @@ rosbag2_bagfile_information:
       type: geometry_msgs/msg/PoseStamped
       type_description_hash: 
         RIHS01_10f3786d7d40fd2b54367835614bff85d4ad3b5dab62bf8bca0cc232d73b4cd8
-  - message_count: 104
+  - message_count: 83
     topic_metadata:
       name: /franka_gripper/joint_states
       offered_qos_profiles:
@@ -211,7 +211,7 @@ rosbag2_bagfile_information:
       type: geometry_msgs/msg/PoseStamped
       type_description_hash: 
         RIHS01_10f3786d7d40fd2b54367835614bff85d4ad3b5dab62bf8bca0cc232d73b4cd8
-  - message_count: 191
+  - message_count: 152
     topic_metadata:
       name: /servo_node/delta_twist_cmds
       offered_qos_profiles:
@@ -234,7 +234,7 @@ rosbag2_bagfile_information:
       type: geometry_msgs/msg/TwistStamped
       type_description_hash: 
         RIHS01_5f0fcd4f81d5d06ad9b4c4c63e3ea51b82d6ae4d0558f1d475229b1121db6f64
-  - message_count: 65
+  - message_count: 68
     topic_metadata:
       name: /franka_gripper/width_command
       offered_qos_profiles:

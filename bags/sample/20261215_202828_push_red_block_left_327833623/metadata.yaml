@@ -5,29 +5,29 @@ rosbag2_bagfile_information:
     taksie_metadata: '{"task": "push_red_block_left", "seed": 327833623, "instruction":
       "push the red block to the left", "operator_speed": 1.153, "operator_style":
       "human", "source": "scripted", "success": true, "counts": {"/camera/color/image_raw":
-      134, "/camera/color/camera_info": 134, "/wrist_camera/color/image_raw": 134,
-      "/wrist_camera/color/camera_info": 134, "/joint_states": 134, "/franka_robot_state_broadcaster/current_pose":
-      268, "/franka_gripper/joint_states": 67, "/target_pose": 0, "/servo_node/delta_twist_cmds":
-      119, "/franka_gripper/width_command": 40, "/instruction": 1, "/episode/metadata":
-      1}, "messages": 1166, "duration_s": 4.466666667, "storage": "sqlite3"}'
+      131, "/camera/color/camera_info": 131, "/wrist_camera/color/image_raw": 0, "/wrist_camera/color/camera_info":
+      0, "/joint_states": 131, "/franka_robot_state_broadcaster/current_pose": 262,
+      "/franka_gripper/joint_states": 66, "/target_pose": 0, "/servo_node/delta_twist_cmds":
+      116, "/franka_gripper/width_command": 52, "/instruction": 1, "/episode/metadata":
+      1}, "messages": 891, "duration_s": 4.3666666670000005, "storage": "sqlite3"}'
   duration:
-    nanoseconds: 4466666667
+    nanoseconds: 4366666667
   files:
   - duration:
-      nanoseconds: 4466666667
-    message_count: 1167
-    path: 20261215_201351_push_red_block_left_327833623.db3
+      nanoseconds: 4366666667
+    message_count: 892
+    path: 20261215_202828_push_red_block_left_327833623.db3
     starting_time:
-      nanoseconds_since_epoch: 18000000000
-  message_count: 1167
+      nanoseconds_since_epoch: 17900000000
+  message_count: 892
   relative_file_paths:
-  - 20261215_201351_push_red_block_left_327833623.db3
+  - 20261215_202828_push_red_block_left_327833623.db3
   ros_distro: rosbags
   starting_time:
-    nanoseconds_since_epoch: 18000000000
+    nanoseconds_since_epoch: 17900000000
   storage_identifier: sqlite3
   topics_with_message_count:
-  - message_count: 134
+  - message_count: 131
     topic_metadata:
       name: /camera/color/image_raw
       offered_qos_profiles:
@@ -50,7 +50,7 @@ rosbag2_bagfile_information:
       type: sensor_msgs/msg/Image
       type_description_hash: 
         RIHS01_d31d41a9a4c4bc8eae9be757b0beed306564f7526c88ea6a4588fb9582527d47
-  - message_count: 134
+  - message_count: 131
     topic_metadata:
       name: /camera/color/camera_info
       offered_qos_profiles:
@@ -73,7 +73,7 @@ rosbag2_bagfile_information:
       type: sensor_msgs/msg/CameraInfo
       type_description_hash: 
         RIHS01_b3dfd68ff46c9d56c80fd3bd4ed22c7a4ddce8c8348f2f59c299e73118e7e275
-  - message_count: 134
+  - message_count: 0
     topic_metadata:
       name: /wrist_camera/color/image_raw
       offered_qos_profiles:
@@ -96,7 +96,7 @@ rosbag2_bagfile_information:
       type: sensor_msgs/msg/Image
       type_description_hash: 
         RIHS01_d31d41a9a4c4bc8eae9be757b0beed306564f7526c88ea6a4588fb9582527d47
-  - message_count: 134
+  - message_count: 0
     topic_metadata:
       name: /wrist_camera/color/camera_info
       offered_qos_profiles:
@@ -119,7 +119,7 @@ rosbag2_bagfile_information:
       type: sensor_msgs/msg/CameraInfo
       type_description_hash: 
         RIHS01_b3dfd68ff46c9d56c80fd3bd4ed22c7a4ddce8c8348f2f59c299e73118e7e275
-  - message_count: 134
+  - message_count: 131
     topic_metadata:
       name: /joint_states
       offered_qos_profiles:
@@ -142,7 +142,7 @@ rosbag2_bagfile_information:
       type: sensor_msgs/msg/JointState
       type_description_hash: 
         RIHS01_a13ee3a330e346c9d87b5aa18d24e11690752bd33a0350f11c5882bc9179260e
-  - message_count: 268
+  - message_count: 262
     topic_metadata:
       name: /franka_robot_state_broadcaster/current_pose
       offered_qos_profiles:
@@ -165,7 +165,7 @@ rosbag2_bagfile_information:
       type: geometry_msgs/msg/PoseStamped
       type_description_hash: 
         RIHS01_10f3786d7d40fd2b54367835614bff85d4ad3b5dab62bf8bca0cc232d73b4cd8
-  - message_count: 67
+  - message_count: 66
     topic_metadata:
       name: /franka_gripper/joint_states
       offered_qos_profiles:
@@ -211,7 +211,7 @@ rosbag2_bagfile_information:
       type: geometry_msgs/msg/PoseStamped
       type_description_hash: 
         RIHS01_10f3786d7d40fd2b54367835614bff85d4ad3b5dab62bf8bca0cc232d73b4cd8
-  - message_count: 119
+  - message_count: 116
     topic_metadata:
       name: /servo_node/delta_twist_cmds
       offered_qos_profiles:
@@ -234,7 +234,7 @@ rosbag2_bagfile_information:
       type: geometry_msgs/msg/TwistStamped
       type_description_hash: 
         RIHS01_5f0fcd4f81d5d06ad9b4c4c63e3ea51b82d6ae4d0558f1d475229b1121db6f64
-  - message_count: 40
+  - message_count: 52
     topic_metadata:
       name: /franka_gripper/width_command
       offered_qos_profiles:
