@@ -241,13 +241,16 @@ def record(rows, total: int, out: Path, command: str) -> list:
 _WORKER: dict = {}
 
 
+def make_planner(args, encoder) -> SubgoalPlanner:
+    """The generator's planner for ``--goals generated``, as the generator node builds it."""
+    model = load_generator(args.generator)
+    return SubgoalPlanner(model, encoder, text_encoder_for(model.config), SamplingConfig(steps=args.generator_steps))
+
+
 def _init_worker(args) -> None:
     torch.set_num_threads(1)
     encoder = representation.load_encoder(args.encoder) if args.goals in ('keyframes', 'generated') else None
-    planner = None
-    if args.goals == 'generated':
-        model = load_generator(args.generator)
-        planner = SubgoalPlanner(model, encoder, text_encoder_for(model.config), SamplingConfig(steps=args.generator_steps))
+    planner = make_planner(args, encoder) if args.goals == 'generated' else None
     safety = SafetyConfig(max_step=args.max_step)
     policy = None
     if args.goals != 'replay':
@@ -347,8 +350,7 @@ def main(argv=None) -> int:
         if args.goals in ('keyframes', 'generated'):
             encoder = representation.load_encoder(args.encoder)
         if args.goals == 'generated':
-            model = load_generator(args.generator)
-            SubgoalPlanner(model, encoder, text_encoder_for(model.config))  # refuses a mismatched encoder
+            make_planner(args, encoder)  # a missing checkpoint, a mismatched encoder, bad steps: named here
     except (episodes.EpisodeError, CheckpointError, ValueError, OSError) as err:
         ap.exit(1, f'sim_check: error: {err}\n')
     demos = choose(eps, wanted, args.per_task)
