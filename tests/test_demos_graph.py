@@ -1,6 +1,7 @@
 """Graph-level: scripted demos generated through the whole graph, recorded, read back, replayed."""
 
 import json
+import math
 import subprocess
 import time
 from pathlib import Path
@@ -12,6 +13,7 @@ from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Image
 
+from taksie_common import convert
 from taksie_common.bags import open_bag
 from taksie_learning import episodes
 
@@ -41,6 +43,12 @@ def test_generate_record_read_and_replay(tmp_path):
     with open_bag(bag) as reader:
         stamps = [reader.deserialize(m.raw, m.msgtype).header.stamp
                   for m in reader.messages(['/camera/color/image_raw'])]
+        speeds = [math.hypot(*convert.twist_to_arrays(reader.deserialize(m.raw, m.msgtype))[0])
+                  for m in reader.messages(['/servo_node/delta_twist_cmds'])]
+    # The operator's stream never went stale between its first and last move: no stop twist
+    # inside the motion (they made every demo stutter before the fixed operator schedule).
+    moving = [i for i, v in enumerate(speeds) if v > 1e-6]
+    assert moving and min(speeds[moving[0]:moving[-1] + 1]) > 0.0
     stamps = [s.sec * 10**9 + s.nanosec for s in stamps]
 
     # Replay the camera under another name and count what arrives.

@@ -33,7 +33,10 @@ from .operator_node import CONTROL_RATE, episode_seed
 
 DOMAIN_BASE = 60  # the first ROS_DOMAIN_ID a worker may get; each worker gets its own free domain
 DOMAIN_LIMIT = 101  # Fast DDS: domain ids up to 232 on Linux; the ports of 60..100 are free here
-VR_DEVICE = {'linear_scale': 1.0, 'angular_scale': 1.0, 'deadband': 0.0}  # teleop parameters
+# teleop parameters for the scripted operator's device: it speaks m/s and rad/s, as a VR
+# controller does, and streams at the operator's 15 Hz, so its stream counts as stale after
+# three periods (0.2 s), not the SpaceMouse default's 0.1 s (1.5 periods)
+VR_DEVICE = {'linear_scale': 1.0, 'angular_scale': 1.0, 'deadband': 0.0, 'input_timeout': 0.2}
 
 
 def jobs_for(task_names: list, per_task: int, base_seed: int) -> list:
@@ -81,7 +84,6 @@ def run_worker(jobs: list, out: Path, storage: str, size: int, style: str, dart:
         Parameter('camera_height', value=size), Parameter('twist_noise', value=dart),
         Parameter('wrist_camera', value=bool(wrist))] + ([Parameter('wrist_camera_width', value=wrist),
                                                           Parameter('wrist_camera_height', value=wrist)] if wrist else []))
-    # The scripted operator's "device" speaks m/s and rad/s, as a VR controller does.
     teleop = TeleopNode(parameter_overrides=[sim_time] + [
         Parameter(k, value=v) for k, v in VR_DEVICE.items()])
     recorder = RecorderNode(parameter_overrides=[

@@ -44,6 +44,33 @@ def episode_seed(base: int, task: str, index: int) -> int:
     return zlib.crc32(f'{base}/{task}/{index}'.encode()) & 0x7FFFFFFF
 
 
+class StepClock:
+    """The operator's 15 Hz schedule on a fixed grid of sim time.
+
+    The sim's clock moves in steps (1/60 s from the bridge); rescheduling from the time a step
+    was noticed (``now + 1/15``) let float rounding and that quantisation stretch some intervals
+    to 83-100 ms, so the teleop node found the device stream older than its timeout and sent a
+    zero twist: the arm stuttered in 6-26 % of the teleop ticks of every demonstration recorded
+    before 16 December 2026. Steps fall on ``start + k / rate``; one noticed late is not made up
+    twice (the grid moves past ``now``)."""
+
+    TOLERANCE = 1e-6  # s: a clock reading this close to a step is at it (float rounding)
+
+    def __init__(self, start: float, rate: float = CONTROL_RATE) -> None:
+        self.period = 1.0 / rate
+        self.next = start
+
+    def due(self, now: float) -> bool:
+        return now >= self.next - self.TOLERANCE
+
+    def advance(self, now: float) -> float:
+        """Takes the step that is due at ``now``; returns ``now``."""
+        self.next += self.period
+        while self.next <= now + self.TOLERANCE:
+            self.next += self.period
+        return now
+
+
 class DemoClient(Node):
     """The operator's ROS end: what it publishes, what it reads. Passive: `run_episode` drives it."""
 
@@ -119,13 +146,12 @@ def run_prelude(driver: Driver, operator: Operator, send) -> bool:
     """The operator's unrecorded set-up (the place tasks' grasp), one command every control step
     through ``send(command, now)``; True once its demonstration proper begins."""
     cl = driver.client
-    next_step = cl.now()
+    clock = StepClock(cl.now())
     for _ in range(PRELUDE_STEPS):
         if operator.phase != 'prelude':
             return True
-        driver.until(lambda: cl.now() >= next_step, 'the next control step')
-        now = cl.now()
-        next_step = now + 1.0 / CONTROL_RATE
+        driver.until(lambda: clock.due(cl.now()), 'the next control step')
+        now = clock.advance(cl.now())
         send(operator.update(cl.tcp[0], cl.tcp[1], cl.gripper_width, now), now)
     return operator.phase != 'prelude'
 
@@ -173,12 +199,11 @@ def run_episode(driver: Driver, task: str, seed: int, style_kind: str = 'human')
     recording = False
     t_start = None
     steps = 0
-    next_step = cl.now()
+    clock = StepClock(cl.now())
     try:
         while True:
-            driver.until(lambda: cl.now() >= next_step, 'the next control step')
-            now = cl.now()
-            next_step = now + 1.0 / CONTROL_RATE
+            driver.until(lambda: clock.due(cl.now()), 'the next control step')
+            now = clock.advance(cl.now())
             if operator.phase == 'demo' and not recording:
                 cl.success = None
                 cl.pub_task.publish(String(data=task))

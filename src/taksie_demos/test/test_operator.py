@@ -15,6 +15,7 @@ import pytest
 from taksie_common import geometry
 from taksie_common.tasks import TASKS
 from taksie_demos import skills
+from taksie_demos.operator_node import StepClock
 from taksie_demos.operator import (CONTROL_RATE, MAX_SPEED, MAX_TURN, PRELUDE_TASKS, Command,
                                    Operator, Style, arrange)
 from taksie_sim_bridge.core import Bridge, Mode
@@ -254,3 +255,23 @@ def test_concurrent_generate_runs_get_different_ros_domains(tmp_path):
     again = generate.reserve_domains(1, tmp_path)  # released when their files close
     assert [d for d, _ in again] == [generate.DOMAIN_BASE]
     again[0][1].close()
+
+
+def test_the_operator_steps_on_a_fixed_grid_of_a_quantised_clock():
+    # The bridge's clock moves in 1/60 s steps accumulated in floats; the operator's 15 Hz steps
+    # must come every 4 clock steps, never 5 (a 83 ms gap made the teleop's device stream stale).
+    clock, now, taken = StepClock(0.0), 0.0, []
+    for _ in range(600):
+        if clock.due(now):
+            taken.append(clock.advance(now))
+        now += 1 / 60
+    gaps = np.diff(taken)
+    assert np.allclose(gaps, 1 / 15, atol=1e-6) and len(taken) == 150
+
+
+def test_a_step_noticed_late_is_taken_once_and_the_grid_kept():
+    clock = StepClock(0.0)
+    assert clock.due(0.0) and clock.advance(0.0) == 0.0
+    assert not clock.due(0.05)
+    clock.advance(0.2)  # noticed 0.133 s late: one step, the next one back on the grid
+    assert not clock.due(0.2) and clock.due(4 / 15)
