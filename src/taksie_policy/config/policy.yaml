@@ -17,4 +17,5 @@ policy:
     execution: "open_loop"  # whole chunks open-loop; average: the mean of the buffered chunks; latest
     horizon: 0  # open_loop: actions executed per chunk; 0: the whole chunk
     seed: 0
+    gripper_samples: 8  # chunks sampled per prediction; their mean gripper value decides the gripper
     threads: 1  # torch CPU threads (0: torch's default)

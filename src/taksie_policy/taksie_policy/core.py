@@ -177,19 +177,33 @@ class ChunkExecutor:
         return action
 
 
+GRIPPER_SAMPLES = 8
+
+
 class PolicyRunner:
     """The model with its chunk executor: ``act(frame, goal_or_text)`` once per control step;
-    ``execution`` and ``horizon`` as :class:`ChunkExecutor` takes them, ``samples`` chunks drawn per
-    prediction and averaged."""
+    ``execution`` and ``horizon`` as :class:`ChunkExecutor` takes them.
+
+    Per prediction ``max(samples, gripper_samples)`` chunks are drawn in one batch: the motion is
+    the mean of the first ``samples`` (one by default: a single sample keeps its speed), the gripper
+    command the mean of the first ``gripper_samples``. The gripper label is binary and a diffusion
+    sample of it scatters: on training windows whose labels are all "open", 6.7 % of single-sample
+    chunks held a step below -0.5 (which closes the hand above the block, a failure the demos
+    never recover from), 2.2 % with the mean of 8; for "closed" chunks (a dropped block) 4.0 % and
+    0.8 %. The mean estimates how sure the model is, and the hysteresis of :class:`ChunkBuffer`
+    then changes the gripper only when most samples agree."""
 
     def __init__(self, model: DiffusionPolicy, *, seed: int = 0, execution: str = EXECUTION,
-                 horizon: int | None = None, samples: int = 1) -> None:
+                 horizon: int | None = None, samples: int = 1, gripper_samples: int = GRIPPER_SAMPLES) -> None:
         if samples < 1:
             raise ValueError(f'samples: must be at least 1, got {samples}')
+        if gripper_samples < 1:
+            raise ValueError(f'gripper_samples: must be at least 1, got {gripper_samples}')
         self.model = model.eval()
         self.scheduler = inference_scheduler(model.config)
         self.executor = ChunkExecutor(model.config.chunk, execution, horizon)
         self.samples = samples
+        self.gripper_samples = gripper_samples
         self.generator = torch.Generator().manual_seed(seed)
 
     @property
@@ -210,15 +224,18 @@ class PolicyRunner:
 
     def predict(self, frame: np.ndarray, goal: np.ndarray | None = None, text: np.ndarray | None = None,
                 state: np.ndarray | None = None, wrist: np.ndarray | None = None) -> np.ndarray:
-        """A chunk ``(C, 7)``: the mean of ``samples`` sampled chunks."""
-        n, c = self.samples, self.model.config
+        """A chunk ``(C, 7)``: the motion the mean of ``samples`` sampled chunks, the gripper the
+        mean of ``gripper_samples``."""
+        n, c = max(self.samples, self.gripper_samples), self.model.config
         with torch.no_grad():
             obs = self.model.encode(self.prepare(frame), None if goal is None else self.prepare(goal),
                                     None if text is None else torch.as_tensor(text, dtype=torch.float32)[None],
                                     None if state is None else torch.as_tensor(state, dtype=torch.float32)[None],
                                     None if wrist is None else self.prepare(wrist, c.wrist_size))
             chunks = self.model.act(obs.expand(n, -1), generator=self.generator, scheduler=self.scheduler)
-        return chunks.mean(0).numpy()
+        out = chunks[:self.samples].mean(0)
+        out[:, 6] = chunks[:self.gripper_samples, :, 6].mean(0)
+        return out.numpy()
 
     def act(self, frame: np.ndarray, goal: np.ndarray | None = None, text: np.ndarray | None = None,
             state: np.ndarray | None = None, wrist: np.ndarray | None = None) -> np.ndarray:

@@ -7,8 +7,9 @@ Windows of k in [k_min, k_max] steps with the goal at the window's end (the fina
 k_delta times), the same crop and colour jitter on observation and goal, DDPM noise loss on
 action chunks, EMA weights (what --out holds: config.json + model.safetensors, parameters in
 float16, the action statistics inside), and the noise loss on held-out demos (name-hash split) every --val-every
-steps. The float32 raw and EMA weights, optimizer and run state live in --out/train; rerunning
-resumes.
+steps, AdamW with a warm-up and a cosine decay to 0 at --steps. The float32 raw and EMA weights,
+optimizer and run state live in --out/train; rerunning resumes (exactly, with the same --steps: the
+decay ends there).
 Writes --out/train/loss.png.
 """
 from __future__ import annotations
@@ -17,6 +18,7 @@ import argparse
 import base64
 import copy
 import json
+import math
 import os
 import sys
 import time
@@ -39,6 +41,19 @@ from .model import (PolicyConfig, build_policy, diffusion_loss, images_to_input,
 STATE = 'train_state.json'
 
 
+SCHEDULES = ('cosine', 'constant')
+
+
+def learning_rate(cfg: 'TrainConfig', step: int) -> float:
+    """The learning rate of step ``step`` (0-based) under ``cfg.schedule``."""
+    if cfg.schedule == 'constant':
+        return cfg.lr
+    if step < cfg.warmup:
+        return cfg.lr * (step + 1) / cfg.warmup
+    done = (step - cfg.warmup) / max(1, cfg.steps - cfg.warmup)
+    return cfg.lr * 0.5 * (1.0 + math.cos(math.pi * min(1.0, done)))
+
+
 @dataclass(frozen=True)
 class TrainConfig:
     steps: int = 4000
@@ -49,11 +64,19 @@ class TrainConfig:
     val_windows: int = 256
     checkpoint_every: int = 500
     seed: int = 0
+    # 'cosine': linear warm-up over `warmup` steps, then a cosine decay to 0 at `steps` (Diffusion
+    # Policy's and lerobot's recipe); 'constant': lr throughout (the runs before 16 December 2026)
+    schedule: str = 'cosine'
+    warmup: int = 500
 
     def __post_init__(self) -> None:
         for name in ('steps', 'batch', 'val_every', 'val_windows', 'checkpoint_every'):
             if getattr(self, name) < 1:
                 raise ValueError(f'{name} = {getattr(self, name)!r} must be at least 1')
+        if self.schedule not in SCHEDULES:
+            raise ValueError(f'schedule = {self.schedule!r} must be one of {SCHEDULES}')
+        if self.warmup < 0:
+            raise ValueError(f'warmup = {self.warmup!r} must be >= 0')
         if not 0.0 <= self.ema < 1.0:
             raise ValueError(f'ema = {self.ema!r} must lie in [0, 1)')
         if not self.lr > 0:
@@ -199,6 +222,8 @@ def train(demos: Demos, held_out: Demos | None, cfg: TrainConfig, pcfg: PolicyCo
         rows = sample_windows(demos.lengths, cfg.batch, window, rng)
         obs, acts = batch(model, demos, rows, window, gen)
         loss = diffusion_loss(model, sched, obs, acts, generator=gen)
+        for group in opt.param_groups:
+            group['lr'] = learning_rate(cfg, step)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
@@ -252,6 +277,9 @@ def main(argv=None) -> int:
     ap.add_argument('--steps', type=int, default=TrainConfig.steps)
     ap.add_argument('--batch', type=int, default=TrainConfig.batch)
     ap.add_argument('--lr', type=float, default=TrainConfig.lr)
+    ap.add_argument('--lr-schedule', choices=SCHEDULES, default=TrainConfig.schedule,
+                    help='cosine: warm-up, then a cosine decay to 0 at --steps (default); constant: --lr throughout')
+    ap.add_argument('--warmup', type=int, default=TrainConfig.warmup, help='cosine: warm-up steps')
     ap.add_argument('--seed', type=int, default=0)
     ap.add_argument('--k-min', type=int, default=WindowConfig.k_min)
     ap.add_argument('--k-max', type=int, default=WindowConfig.k_max)
@@ -272,6 +300,7 @@ def main(argv=None) -> int:
         torch.set_num_threads(args.threads)
     try:
         cfg = TrainConfig(steps=args.steps, batch=args.batch, lr=args.lr, seed=args.seed,
+                          schedule=args.lr_schedule, warmup=args.warmup,
                           val_every=args.val_every, checkpoint_every=args.checkpoint_every)
         pcfg = PolicyConfig(goal=args.goal, image_size=args.size, channels=args.channels,
                             state_dim=0 if args.no_state else STATE_DIM if args.no_motion else MOTION_STATE_DIM,

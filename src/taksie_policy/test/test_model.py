@@ -158,6 +158,19 @@ def test_every_execution_runs_and_open_loop_predicts_once_per_chunk(tiny_config,
         PolicyRunner(build_policy(tiny_config), execution='sometimes')
 
 
+def test_the_gripper_follows_the_mean_of_its_samples_and_the_motion_one_sample(tiny_config):
+    runner = PolicyRunner(build_policy(tiny_config), gripper_samples=4)
+    drawn = torch.zeros(4, tiny_config.chunk, 7)
+    drawn[:, :, 0] = torch.arange(4.0)[:, None]  # the motion of sample i is i
+    drawn[:, :, 6] = torch.tensor([-1.0, 1.0, 1.0, 1.0])[:, None]  # one sample of four says close
+    runner.model.act = lambda obs, **kw: drawn[:obs.shape[0]]
+    chunk = runner.predict(FRAMES[0], FRAMES[1])
+    assert np.allclose(chunk[:, 0], 0.0) and np.allclose(chunk[:, 6], 0.5)
+    assert runner.act(FRAMES[0], FRAMES[1])[6] == 1.0  # the hand stays open: most samples say so
+    with pytest.raises(ValueError, match='gripper_samples'):
+        PolicyRunner(build_policy(tiny_config), gripper_samples=0)
+
+
 def small_steps(config):
     """A model whose sampled actions are millimetres, as trained ones are."""
     model = build_policy(config)

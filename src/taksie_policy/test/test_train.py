@@ -7,7 +7,7 @@ from safetensors.torch import load_file
 
 from taksie_policy.data import WindowConfig
 from taksie_policy.model import PolicyConfig, load_policy
-from taksie_policy.train import Demos, TrainConfig, train
+from taksie_policy.train import Demos, TrainConfig, learning_rate, train
 
 from conftest import TINY
 
@@ -51,7 +51,8 @@ def test_a_stopped_and_resumed_run_is_the_uninterrupted_run(tmp_path):
     """The batch and noise generators' states travel in train_state.json: stopping at a checkpoint
     and resuming draws the same windows and noise as never stopping."""
     pcfg, window = PolicyConfig(**TINY, state_dim=8), WindowConfig(chunk=4)
-    cfg = TrainConfig(steps=6, batch=8, val_every=100, val_windows=16, checkpoint_every=3)
+    # stopped by a shorter --steps, so the learning rate must not depend on it: constant
+    cfg = TrainConfig(steps=6, batch=8, val_every=100, val_windows=16, checkpoint_every=3, schedule='constant')
     train(demos(3, 0), None, cfg, pcfg, window, tmp_path / 'whole', progress=False)
     train(demos(3, 0), None, TrainConfig(**{**cfg.__dict__, 'steps': 3}), pcfg, window, tmp_path / 'split',
           progress=False)
@@ -61,7 +62,17 @@ def test_a_stopped_and_resumed_run_is_the_uninterrupted_run(tmp_path):
     assert all(torch.equal(a, b) for a, b in zip(whole.parameters(), split.parameters()))
 
 
-@pytest.mark.parametrize('bad', [dict(steps=0), dict(ema=1.0), dict(lr=0.0)])
+def test_cosine_schedule_warms_up_peaks_and_decays_to_zero():
+    cfg = TrainConfig(steps=1000, lr=1e-3, warmup=100)
+    lrs = [learning_rate(cfg, s) for s in range(1000)]
+    assert lrs[0] == pytest.approx(1e-5) and lrs[99] == pytest.approx(1e-3)
+    assert all(a >= b for a, b in zip(lrs[99:], lrs[100:])) and lrs[-1] < 1e-7
+    assert lrs[550] == pytest.approx(0.5e-3)  # half way through the decay
+    assert learning_rate(TrainConfig(lr=1e-3, schedule='constant'), 999) == 1e-3
+
+
+@pytest.mark.parametrize('bad', [dict(steps=0), dict(ema=1.0), dict(lr=0.0), dict(schedule='step'),
+                                 dict(warmup=-1)])
 def test_bad_training_options_are_named(bad):
     with pytest.raises(ValueError, match=next(iter(bad))):
         TrainConfig(**bad)
