@@ -27,7 +27,7 @@ from taksie_common import tasks
 from taksie_common.scene_state import BLOCKS, SceneState
 from taksie_demos.operator import Style, arrange
 from taksie_learning import episodes
-from taksie_policy.core import EXECUTIONS, ChunkExecutor, Command, SafetyConfig, gripper_state, safe_target
+from taksie_policy.core import EXECUTIONS, ChunkExecutor, Command, SafetyConfig, draw_chunk, gripper_state, safe_target
 from taksie_policy.data import chunks, extend
 from taksie_policy.model import (PolicyConfig, build_policy, diffusion_loss, inference_scheduler,
                                  training_scheduler)
@@ -153,8 +153,8 @@ class OracleStep:
 
     def _predict(self, x: torch.Tensor) -> np.ndarray:
         with torch.no_grad():
-            return self.model.head.act(self.model.encode(x), generator=self.generator,
-                                       scheduler=self.scheduler)[0].numpy()
+            obs = self.model.encode(x)
+        return draw_chunk(self.model.head, obs, self.generator, self.scheduler)
 
     def step(self, frame, pos, quat, *, goal=None, text=None, arm_q=None, width=None, wrist=None) -> Command:
         x = torch.as_tensor(features(pos, quat, width, arm_q, self.scene, self.task))[None]

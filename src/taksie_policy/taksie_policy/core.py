@@ -180,6 +180,18 @@ class ChunkExecutor:
 GRIPPER_SAMPLES = 8
 
 
+def draw_chunk(model: DiffusionPolicy, obs: torch.Tensor, generator: torch.Generator, scheduler,
+               samples: int = 1, gripper_samples: int = GRIPPER_SAMPLES) -> np.ndarray:
+    """One chunk ``(C, 7)`` for one observation embedding ``(1, E)``: ``max(samples,
+    gripper_samples)`` chunks drawn in one batch, the motion the mean of the first ``samples``, the
+    gripper command the mean of the first ``gripper_samples`` (:class:`PolicyRunner`)."""
+    with torch.no_grad():
+        chunks = model.act(obs.expand(max(samples, gripper_samples), -1), generator=generator, scheduler=scheduler)
+    out = chunks[:samples].mean(0)
+    out[:, 6] = chunks[:gripper_samples, :, 6].mean(0)
+    return out.numpy()
+
+
 class PolicyRunner:
     """The model with its chunk executor: ``act(frame, goal_or_text)`` once per control step;
     ``execution`` and ``horizon`` as :class:`ChunkExecutor` takes them.
@@ -226,16 +238,13 @@ class PolicyRunner:
                 state: np.ndarray | None = None, wrist: np.ndarray | None = None) -> np.ndarray:
         """A chunk ``(C, 7)``: the motion the mean of ``samples`` sampled chunks, the gripper the
         mean of ``gripper_samples``."""
-        n, c = max(self.samples, self.gripper_samples), self.model.config
+        c = self.model.config
         with torch.no_grad():
             obs = self.model.encode(self.prepare(frame), None if goal is None else self.prepare(goal),
                                     None if text is None else torch.as_tensor(text, dtype=torch.float32)[None],
                                     None if state is None else torch.as_tensor(state, dtype=torch.float32)[None],
                                     None if wrist is None else self.prepare(wrist, c.wrist_size))
-            chunks = self.model.act(obs.expand(n, -1), generator=self.generator, scheduler=self.scheduler)
-        out = chunks[:self.samples].mean(0)
-        out[:, 6] = chunks[:self.gripper_samples, :, 6].mean(0)
-        return out.numpy()
+        return draw_chunk(self.model, obs, self.generator, self.scheduler, self.samples, self.gripper_samples)
 
     def act(self, frame: np.ndarray, goal: np.ndarray | None = None, text: np.ndarray | None = None,
             state: np.ndarray | None = None, wrist: np.ndarray | None = None) -> np.ndarray:
