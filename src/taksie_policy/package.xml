@@ -13,6 +13,7 @@
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>taksie_common</exec_depend>
   <exec_depend>taksie_learning</exec_depend>
+  <exec_depend>taksie_sim_bridge</exec_depend>  <!-- bench: the policy node against the sim -->
   <exec_depend>python3-numpy</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
