@@ -13,7 +13,7 @@ from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Image
 
-from taksie_common import convert
+from taksie_common import messages
 from taksie_common.bags import open_bag
 from taksie_learning import episodes
 
@@ -43,7 +43,7 @@ def test_generate_record_read_and_replay(tmp_path):
     with open_bag(bag) as reader:
         stamps = [reader.deserialize(m.raw, m.msgtype).header.stamp
                   for m in reader.messages(['/camera/color/image_raw'])]
-        speeds = [math.hypot(*convert.twist_to_arrays(reader.deserialize(m.raw, m.msgtype))[0])
+        speeds = [math.hypot(*messages.twist_to_arrays(reader.deserialize(m.raw, m.msgtype))[0])
                   for m in reader.messages(['/servo_node/delta_twist_cmds'])]
     # The operator's stream never went stale between its first and last move: no stop twist
     # inside the motion (they made every demo stutter before the fixed operator schedule).

@@ -2,6 +2,8 @@
 project package declared in package.xml (so that `rosdep` and colcon order the builds right)."""
 
 import re
+import subprocess
+import sys
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
@@ -20,3 +22,46 @@ def test_each_package_is_a_python_package_and_declares_what_it_imports(name):
     root = ET.parse(SRC / name / 'package.xml').getroot()
     declared = {e.text for tag in ('depend', 'exec_depend') for e in root.iter(tag)}
     assert used <= declared, f'{name} imports {sorted(used - declared)} without declaring it in package.xml'
+
+
+# The modules that talk ROS: nodes, the programs that run graphs, and the ROS layer itself.
+# Everything else (cores, models, trainings, the sim, bag I/O) imports without rclpy.
+ROS_MODULES = {
+    'taksie_ros': {'*'},
+    'taksie_sim_bridge': {'node', 'bench', 'open_drawer'},
+    'taksie_policy': {'node', 'bench'},
+    'taksie_evaluator': {'node', 'bench'},
+    'taksie_generator': {'node'},
+    'taksie_demos': {'teleop', 'recorder', 'replay', 'operator_node', 'generate', 'bench'},
+    'taksie_bringup': {'evaluate', 'say'},
+}
+BLOCKER = r'''
+import importlib, re, sys
+ROS = re.compile(r'^(rclpy|rcl_interfaces|builtin_interfaces|rosidl\w*|rmw\w*|std_srvs|\w+_msgs)(\.|$)')
+class NoRos:
+    def find_spec(self, name, path=None, target=None):
+        if ROS.match(name):
+            raise ImportError(f'{name} (ROS) is not available')
+sys.meta_path.insert(0, NoRos())
+failed = []
+for name in sys.argv[1:]:
+    try:
+        importlib.import_module(name)
+    except ImportError as err:
+        failed.append(f'{name}: {err}')
+print('\n'.join(failed))
+sys.exit(1 if failed else 0)
+'''
+
+
+def test_the_ros_free_modules_import_without_ros():
+    names = []
+    for pkg in PACKAGES:
+        skip = ROS_MODULES.get(pkg, set())
+        if '*' in skip:
+            continue
+        names += [f'{pkg}.{f.stem}' for f in sorted((SRC / pkg / pkg).glob('*.py'))
+                  if f.stem != '__init__' and f.stem not in skip]
+    assert 'taksie_learning.episodes' in names and 'taksie_common.bags' in names
+    run = subprocess.run([sys.executable, '-c', BLOCKER, *names], capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stdout + run.stderr[-2000:]

@@ -11,6 +11,7 @@
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>taksie_common</exec_depend>
+  <exec_depend>taksie_ros</exec_depend>
   <exec_depend>taksie_sim_bridge</exec_depend>
   <exec_depend>taksie_demos</exec_depend>
   <exec_depend>taksie_learning</exec_depend>

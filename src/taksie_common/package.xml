@@ -3,14 +3,10 @@
 <package format="3">
   <name>taksie_common</name>
   <version>0.1.0</version>
-  <description>What every TaKSIE node shares: the FR3 topic/QoS contract and limits, message conversion, the task catalogue and its success detectors.</description>
+  <description>What every TaKSIE package shares, ROS-free: the FR3 topic/QoS contract and limits, message readers, rosbag2 I/O, the task catalogue and its success detectors, scene state, geometry, chains.</description>
   <maintainer email="taksie@example.org">TaKSIE developers</maintainer>
   <license>Apache-2.0</license>
 
-  <exec_depend>rclpy</exec_depend>
-  <exec_depend>std_msgs</exec_depend>
-  <exec_depend>sensor_msgs</exec_depend>
-  <exec_depend>geometry_msgs</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
 
   <test_depend>python3-pytest</test_depend>

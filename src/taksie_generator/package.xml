@@ -11,6 +11,7 @@
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>taksie_common</exec_depend>
+  <exec_depend>taksie_ros</exec_depend>
   <exec_depend>taksie_learning</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
 

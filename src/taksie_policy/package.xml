@@ -12,6 +12,7 @@
   <exec_depend>geometry_msgs</exec_depend>
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>taksie_common</exec_depend>
+  <exec_depend>taksie_ros</exec_depend>
   <exec_depend>taksie_learning</exec_depend>
   <exec_depend>taksie_sim_bridge</exec_depend>  <!-- bench: the policy node against the sim -->
   <exec_depend>python3-numpy</exec_depend>

@@ -8,6 +8,7 @@
   <license>Apache-2.0</license>
 
   <exec_depend>taksie_common</exec_depend>
+  <exec_depend>taksie_ros</exec_depend>
   <exec_depend>rclpy</exec_depend>
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>std_srvs</exec_depend>

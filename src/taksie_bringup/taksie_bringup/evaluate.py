@@ -46,8 +46,8 @@ from std_srvs.srv import Trigger
 
 from taksie_common import bags, chains, tasks
 from taksie_common import contract as c
-from taksie_common import convert
-from taksie_common.qos import profile
+from taksie_ros import convert
+from taksie_ros.qos import profile
 from taksie_demos.operator_node import SETTLE_START, DemoClient, Driver, episode_seed, start_scene
 from taksie_learning import episodes, representation, subgoals
 

@@ -6,7 +6,7 @@ from pathlib import Path
 import numpy as np
 from PIL import Image, ImageDraw
 
-from taksie_common import bags, convert
+from taksie_common import bags, messages
 from taksie_common import contract as c
 from taksie_learning.images import resize_frames
 
@@ -19,12 +19,12 @@ def frames_with_subgoals(bag: Path, every: float = 1.0) -> list[tuple[float, np.
         for m in reader.messages(topics):
             msg = reader.deserialize(m.raw, m.msgtype)
             if m.topic == c.SUBGOAL.topic:
-                goal = convert.image_to_rgb(msg)
+                goal = messages.image_to_rgb(msg)
                 continue
             t = m.timestamp_ns * 1e-9
             t0 = t if t0 is None else t0
             if t - t0 >= next_t:
-                out.append((t - t0, convert.image_to_rgb(msg), goal))
+                out.append((t - t0, messages.image_to_rgb(msg), goal))
                 next_t += every
     return out
 

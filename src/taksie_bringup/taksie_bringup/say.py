@@ -12,7 +12,7 @@ import rclpy
 from std_msgs.msg import String
 
 from taksie_common import contract as c
-from taksie_common.qos import profile
+from taksie_ros.qos import profile
 
 
 def main(argv=None) -> int:

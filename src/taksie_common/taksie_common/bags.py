@@ -2,7 +2,7 @@
 
 ROS-free (rosbags only, no rclpy). Messages travel as their serialized CDR bytes, exactly as rclpy
 publishes and receives them; `BagReader.deserialize` turns them into rosbags message objects, whose
-field names are rclpy's, so `taksie_common.convert` reads them like live messages.
+field names are rclpy's, so `taksie_common.messages` reads them like live messages.
 
     with BagWriter(path, storage='mcap', custom_data={'task': 'open_drawer'}) as bag:
         bag.add_topic('/camera/color/image_raw', 'sensor_msgs/msg/Image', contract.SENSOR_DATA)
@@ -10,7 +10,7 @@ field names are rclpy's, so `taksie_common.convert` reads them like live message
 
     with open_bag(path) as bag:
         for topic, msgtype, stamp_ns, raw in bag.messages(['/camera/color/image_raw']):
-            rgb = convert.image_to_rgb(bag.deserialize(raw, msgtype))
+            rgb = messages.image_to_rgb(bag.deserialize(raw, msgtype))
 
 Crash safety. rosbags writes metadata.yaml only at close(), and its sqlite3 storage commits only
 then, so a recorder killed mid-episode would lose its whole bag. `BagWriter` therefore flushes

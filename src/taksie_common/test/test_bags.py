@@ -22,8 +22,9 @@ from rosbags.typesys import Stores, get_typestore
 from sensor_msgs.msg import Image, JointState
 from std_msgs.msg import String
 
-from taksie_common import bags, contract, convert
+from taksie_common import bags, contract, messages
 from taksie_common.bags import BagError, BagWriter, open_bag, reindex
+from taksie_ros import convert
 
 STORAGES = ['sqlite3', 'mcap']
 TS = get_typestore(Stores.ROS2_JAZZY)
@@ -102,7 +103,7 @@ def test_round_trip_of_rclpy_messages(tmp_path, storage):
             assert deserialize_message(m.raw, cls) == sent
             assert plain(bag.deserialize(m.raw, m.msgtype)) == plain(sent)
         image = bag.deserialize(got[0].raw, got[0].msgtype)
-        assert np.array_equal(convert.image_to_rgb(image), convert.image_to_rgb(msgs[0][2]))
+        assert np.array_equal(messages.image_to_rgb(image), messages.image_to_rgb(msgs[0][2]))
         only = list(bag.messages(['/joint_states'], start_ns=msgs[8][1]))
         assert [m.timestamp_ns for m in only] == [s for t, s, _ in msgs[8:] if t == '/joint_states']
 
@@ -175,8 +176,8 @@ def test_foreign_bag_reads_and_converts_to_rgb(tmp_path, storage):
         for m in bag.messages():
             msg = bag.deserialize(m.raw, m.msgtype)
             compressed = m.msgtype == 'sensor_msgs/msg/CompressedImage'
-            got[m.topic].append((convert.compressed_to_rgb if compressed
-                                 else convert.image_to_rgb)(msg))
+            got[m.topic].append((messages.compressed_to_rgb if compressed
+                                 else messages.image_to_rgb)(msg))
     assert all(np.array_equal(a, b) for a, b in zip(got['/cam/bgr'], frames, strict=True))
     for a, b in zip(got['/rs/color/image_raw/compressed'], frames, strict=True):
         assert a.shape == b.shape and np.abs(a.astype(int) - b).mean() < 4  # JPEG is lossy
@@ -243,8 +244,8 @@ CHILD = textwrap.dedent("""
     import sys, time
     from rclpy.serialization import serialize_message
     from std_msgs.msg import String
-    from taksie_common import convert
     from taksie_common.bags import BagWriter
+    from taksie_ros import convert
     import numpy as np
     path, storage = sys.argv[1], sys.argv[2]
     bag = BagWriter(path, storage=storage, custom_data={'task': 'stack_blocks'},
@@ -288,7 +289,7 @@ def test_killed_writer_recovers_after_reindex(tmp_path, storage):
     with open_bag(path) as bag:
         assert bag.custom_data == {'task': 'stack_blocks'}
         steps = [bag.deserialize(m.raw, m.msgtype).data for m in bag.messages(['/step'])]
-        images = [convert.image_to_rgb(bag.deserialize(m.raw, m.msgtype))[0, 0, 0]
+        images = [messages.image_to_rgb(bag.deserialize(m.raw, m.msgtype))[0, 0, 0]
                   for m in bag.messages(['/image'])]
     # Everything up to the last flush is there, in order and intact: at most the last 0.1 s
     # flush interval (plus the time the parent took to kill) is lost.
@@ -306,8 +307,8 @@ HOT = textwrap.dedent("""
     import sys, time
     import numpy as np
     from rclpy.serialization import serialize_message
-    from taksie_common import convert
     from taksie_common.bags import BagWriter
+    from taksie_ros import convert
     bag = BagWriter(sys.argv[1], storage='sqlite3', flush_interval_s=3600)
     bag.add_topic('/image', 'sensor_msgs/msg/Image')
     for i in range(60):  # 120 KB frames: 40 uncommitted ones overflow SQLite's 2 MB page cache
@@ -340,7 +341,7 @@ def test_reindex_rolls_back_the_transaction_a_killed_sqlite_writer_left(tmp_path
     assert not journal.exists() and db.stat().st_size < spilled
     with open_bag(path) as bag:
         assert bag.topics == {'/image': ('sensor_msgs/msg/Image', 20)}
-        firsts = [convert.image_to_rgb(bag.deserialize(m.raw, m.msgtype))[0, 0, 0]
+        firsts = [messages.image_to_rgb(bag.deserialize(m.raw, m.msgtype))[0, 0, 0]
                   for m in bag.messages()]
     assert firsts == list(range(20))
 

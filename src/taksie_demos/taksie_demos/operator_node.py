@@ -25,9 +25,10 @@ from std_msgs.msg import Bool, Float64, String
 from std_srvs.srv import SetBool, Trigger
 
 from taksie_common import contract as c
-from taksie_common import convert, tasks
-from taksie_common.qos import profile
+from taksie_common import messages, tasks
 from taksie_common.scene_state import SceneState
+from taksie_ros import convert
+from taksie_ros.qos import profile
 
 from .operator import PRELUDE_TASKS, STYLES, Operator, Style, arrange
 from .teleop import TELEOP_ENABLE, TELEOP_GRIPPER, TELEOP_TWIST
@@ -102,7 +103,7 @@ class DemoClient(Node):
         self.success = json.loads(msg.data)
 
     def _on_pose(self, msg):
-        self.tcp = convert.pose_to_arrays(msg)
+        self.tcp = messages.pose_to_arrays(msg)
 
     def _on_gripper(self, msg):
         self.gripper_width = float(sum(msg.position))

@@ -28,7 +28,7 @@ from std_srvs.srv import SetBool, Trigger
 
 from taksie_common import contract as c
 from taksie_common.bags import BagError, BagWriter
-from taksie_common.ros import message_class, spin
+from taksie_ros.runtime import message_class, spin
 
 
 STORAGES = ('sqlite3', 'mcap')

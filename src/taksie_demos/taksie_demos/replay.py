@@ -35,8 +35,8 @@ from rosgraph_msgs.msg import Clock
 from taksie_common import contract
 from taksie_common.bags import BagError, open_bag
 from taksie_common.contract import Reliability
-from taksie_common.qos import profile
-from taksie_common.ros import UnknownMessageType, float_param, message_class, text_param
+from taksie_ros.qos import profile
+from taksie_ros.runtime import UnknownMessageType, float_param, message_class, text_param
 
 from .replay_core import TopicPlan, play, plan_topics
 

@@ -11,9 +11,10 @@ from rclpy.node import Node
 from std_msgs.msg import Bool, Float64
 
 from taksie_common import contract as c
-from taksie_common import convert
-from taksie_common.qos import profile
-from taksie_common.ros import float_param, spin
+from taksie_common import messages
+from taksie_ros import convert
+from taksie_ros.qos import profile
+from taksie_ros.runtime import float_param, spin
 
 from .teleop_core import Teleop, TeleopConfig, TeleopError
 
@@ -56,7 +57,7 @@ class TeleopNode(Node):
         return self.get_clock().now().nanoseconds * 1e-9
 
     def _on_twist(self, msg: TwistStamped) -> None:
-        lin, ang = convert.twist_to_arrays(msg)
+        lin, ang = messages.twist_to_arrays(msg)
         try:
             self.core.on_twist(lin, ang, msg.header.frame_id, self.now())
         except TeleopError as err:

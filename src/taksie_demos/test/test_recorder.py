@@ -14,7 +14,7 @@ from rclpy.qos import DurabilityPolicy, QoSProfile
 from std_msgs.msg import String, UInt32
 from std_srvs.srv import SetBool, Trigger
 
-from taksie_common import contract, convert
+from taksie_common import contract, messages
 from taksie_common.bags import open_bag
 from taksie_demos.recorder import DEPTH, RecorderNode, _subscription_qos
 from taksie_sim_bridge.node import SimBridgeNode
@@ -96,12 +96,12 @@ def test_recorded_episode_reads_back_with_every_message(tmp_path, storage):
         assert {t: i.count for t, i in reader.topics.items()} == {
             t.split(':')[0]: counts[t.split(':')[0]] + (t == '/episode/metadata') for t in TOPICS}
         seqs = [reader.deserialize(m.raw, m.msgtype).data for m in reader.messages(['/probe/seq'])]
-        stamps = [convert.from_time(reader.deserialize(m.raw, m.msgtype).header.stamp)
+        stamps = [messages.from_time(reader.deserialize(m.raw, m.msgtype).header.stamp)
                   for m in reader.messages(['/camera/color/image_raw'])]
         meta = [json.loads(reader.deserialize(m.raw, m.msgtype).data)
                 for m in reader.messages(['/episode/metadata'])]
         instruction = [reader.deserialize(m.raw, m.msgtype).data for m in reader.messages(['/instruction'])]
-        pose_delay = [m.timestamp_ns * 1e-9 - convert.from_time(reader.deserialize(m.raw, m.msgtype).header.stamp)
+        pose_delay = [m.timestamp_ns * 1e-9 - messages.from_time(reader.deserialize(m.raw, m.msgtype).header.stamp)
                       for m in reader.messages(['/franka_robot_state_broadcaster/current_pose'])]
     # Every probe message from the first recorded one on, in order and none missing (how many
     # the probe sends in 2 s depends on the load on the machine).

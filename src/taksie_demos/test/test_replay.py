@@ -21,9 +21,10 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import CompressedImage, Image
 from std_msgs.msg import String
 
-from taksie_common import contract, convert
+from taksie_common import contract, messages
 from taksie_common.bags import BagWriter
 from taksie_common.contract import QosSpec, Reliability
+from taksie_ros import convert
 from taksie_demos import replay_core as core
 from taksie_demos.replay import ReplayNode
 from taksie_sim_bridge.graph import executable
@@ -199,7 +200,7 @@ def test_replay_reproduces_order_timing_and_clock(graph, tmp_path, rate):
     assert np.abs(np.diff(received) - want_gaps).max() < 15 * MS, np.diff(received) / MS
 
     images = graph.got['/camera/color/image_raw']
-    assert [convert.image_to_rgb(m)[0, 0, 0] for _, m in images] == list(range(0, 15, 3))
+    assert [messages.image_to_rgb(m)[0, 0, 0] for _, m in images] == list(range(0, 15, 3))
 
     clock = [(t, m.clock.sec * 10**9 + m.clock.nanosec) for t, m in graph.got['/clock']]
     values = [v for _, v in clock]
@@ -286,7 +287,7 @@ def test_replay_executable_plays_a_foreign_bag_after_remap(tmp_path):
         rclpy.shutdown(context=ctx)
     assert len(got) == len(frames), out
     for msg, rgb in zip(got, frames):
-        assert np.abs(convert.compressed_to_rgb(msg).astype(int) - rgb).mean() < 4
+        assert np.abs(messages.compressed_to_rgb(msg).astype(int) - rgb).mean() < 4
 
 
 def test_replay_executable_exits_1_on_a_corrupt_bag(tmp_path):

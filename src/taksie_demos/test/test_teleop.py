@@ -14,7 +14,8 @@ from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Bool, Float64
 
-from taksie_common import convert
+from taksie_common import messages
+from taksie_ros import convert
 from taksie_demos.teleop import TeleopNode
 from taksie_demos.teleop_core import Teleop, TeleopConfig, TeleopError
 from taksie_sim_bridge.node import SimBridgeNode
@@ -95,7 +96,7 @@ def test_node_drives_the_sim_arm_and_stops_when_the_dead_man_is_released():
     device = Node('device', context=ctx, parameter_overrides=[sim_time])
     poses = []
     device.create_subscription(PoseStamped, '/franka_robot_state_broadcaster/current_pose',
-                               lambda m: poses.append(convert.pose_to_arrays(m)[0]),
+                               lambda m: poses.append(messages.pose_to_arrays(m)[0]),
                                QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT))
     twist = device.create_publisher(TwistStamped, '/teleop/twist', 10)
     enable = device.create_publisher(Bool, '/teleop/enable', 10)

@@ -16,7 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
-from taksie_common import convert
+from taksie_common import messages
+from taksie_ros import convert
 from taksie_learning.representation import EncoderConfig, build_encoder
 
 from .core import ProgressEvaluator
@@ -35,7 +36,7 @@ def measure(config: EncoderConfig, frames: int, size: int) -> dict:
     times = []
     for k in range(frames + 10):
         t = time.perf_counter()
-        ev.observe(convert.image_to_rgb(msgs[k % len(msgs)]), k / 30)
+        ev.observe(messages.image_to_rgb(msgs[k % len(msgs)]), k / 30)
         if k >= 10:  # warm-up
             times.append(time.perf_counter() - t)
     ms = 1e3 * np.array(times)

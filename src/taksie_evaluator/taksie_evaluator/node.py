@@ -16,9 +16,9 @@ from sensor_msgs.msg import Image
 from std_msgs.msg import Float32, String
 
 from taksie_common import contract as c
-from taksie_common import convert
-from taksie_common.qos import profile
-from taksie_common.ros import float_param, int_param, spin, text_param
+from taksie_common import messages
+from taksie_ros.qos import profile
+from taksie_ros.runtime import float_param, int_param, spin, text_param
 from taksie_learning import representation
 from taksie_learning.representation import EncoderConfig
 
@@ -63,17 +63,17 @@ class EvaluatorNode(Node):
 
     def _on_subgoal(self, msg: Image) -> None:
         try:
-            self.core.set_subgoal(convert.image_to_rgb(msg))
-        except convert.ImageError as err:
+            self.core.set_subgoal(messages.image_to_rgb(msg))
+        except messages.ImageError as err:
             self.get_logger().error(f'subgoal image rejected, keeping the previous one: {err}')
 
     def _on_frame(self, msg: Image) -> None:
         try:
-            frame = convert.image_to_rgb(msg)
-        except convert.ImageError as err:
+            frame = messages.image_to_rgb(msg)
+        except messages.ImageError as err:
             self.get_logger().error(f'camera frame rejected: {err}', throttle_duration_sec=1.0)
             return
-        stamp = convert.from_time(msg.header.stamp)
+        stamp = messages.from_time(msg.header.stamp)
         verdict = self.core.observe(frame, stamp)
         if verdict is None:
             return

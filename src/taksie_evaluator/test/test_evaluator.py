@@ -14,7 +14,7 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Image
 from std_msgs.msg import Float32, String
 
-from taksie_common import convert
+from taksie_ros import convert
 from taksie_evaluator.core import EvaluatorConfig, ProgressEvaluator
 from taksie_evaluator.node import EvaluatorNode
 from taksie_learning.representation import EncoderConfig, build_encoder

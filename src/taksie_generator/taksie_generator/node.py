@@ -25,9 +25,10 @@ from sensor_msgs.msg import Image
 from std_msgs.msg import String
 
 from taksie_common import contract as c
-from taksie_common import convert
-from taksie_common.qos import profile
-from taksie_common.ros import float_param, int_param, spin, text_param
+from taksie_common import messages
+from taksie_ros import convert
+from taksie_ros.qos import profile
+from taksie_ros.runtime import float_param, int_param, spin, text_param
 from taksie_learning import representation
 
 from .core import SamplingConfig, SubgoalPlanner, text_encoder_for
@@ -96,12 +97,12 @@ class GeneratorNode(Node):
 
     def _on_frame(self, msg: Image) -> None:
         try:
-            rgb = convert.image_to_rgb(msg)
-        except convert.ImageError as err:
+            rgb = messages.image_to_rgb(msg)
+        except messages.ImageError as err:
             self.get_logger().error(f'camera frame rejected: {err}', throttle_duration_sec=1.0)
             return
         with self._cv:
-            self._frame = (rgb, convert.from_time(msg.header.stamp), msg.header.frame_id)
+            self._frame = (rgb, messages.from_time(msg.header.stamp), msg.header.frame_id)
             self._cv.notify_all()
 
     def _on_command(self, msg: String) -> None:

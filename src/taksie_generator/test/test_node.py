@@ -13,7 +13,8 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Image
 from std_msgs.msg import String
 
-from taksie_common import convert
+from taksie_common import messages
+from taksie_ros import convert
 from taksie_generator.core import SamplingConfig, SubgoalPlanner
 from taksie_generator.model import GeneratorConfig, SubgoalGenerator, save_generator
 from taksie_generator.node import GeneratorNode
@@ -138,7 +139,7 @@ def test_node_publishes_on_a_command_and_on_each_request_and_rejects_bad_input(c
         assert infos[0]['index'] == 0 and infos[0]['reason'] == 'instruction'
         assert infos[0]['instruction'] == 'open the drawer' and infos[0]['negative_prompt'] == 'close the drawer'
         assert (subgoals[0].width, subgoals[0].height, subgoals[0].encoding) == (16, 16, 'rgb8')
-        assert convert.from_time(subgoals[0].header.stamp) == pytest.approx(2.0)
+        assert messages.from_time(subgoals[0].header.stamp) == pytest.approx(2.0)
 
         camera.publish(convert.rgb_to_image(FRAME[::-1].copy(), 3.0, 'cam'))
         spin_until(lambda: node._frame is not None and node._frame[1] == pytest.approx(3.0))

@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from taksie_common import contract, convert, geometry
+from taksie_common import contract, geometry, messages
 from taksie_common.bags import BagError, open_bag
 
 CACHE = Path.home() / '.cache' / 'taksie' / 'episodes'
@@ -148,7 +148,7 @@ def sample_at(times: np.ndarray, sample_times: np.ndarray, values: np.ndarray) -
 def _stamp(msg, bag_ns: int) -> float:
     header = getattr(msg, 'header', None)
     if header is not None and (header.stamp.sec or header.stamp.nanosec):
-        return convert.from_time(header.stamp)
+        return messages.from_time(header.stamp)
     return bag_ns * 1e-9
 
 
@@ -171,8 +171,8 @@ def check_fresh(bag: Path, topic: str, stamps: np.ndarray, times: np.ndarray, ma
 
 def _image(msg, msgtype: str) -> np.ndarray:
     if msgtype == 'sensor_msgs/msg/CompressedImage':
-        return convert.compressed_to_rgb(msg)
-    return convert.image_to_rgb(msg)
+        return messages.compressed_to_rgb(msg)
+    return messages.image_to_rgb(msg)
 
 
 def decode(bag: Path, topics: EpisodeTopics = EpisodeTopics(), *, rate: float = 15.0) -> Episode:
@@ -205,14 +205,14 @@ def decode(bag: Path, topics: EpisodeTopics = EpisodeTopics(), *, rate: float = 
                 values.append(_image(msg, m.msgtype))
                 times.append(_stamp(msg, m.timestamp_ns))
             elif key in ('pose', 'pose_command'):
-                pos, quat = convert.pose_to_arrays(msg)
+                pos, quat = messages.pose_to_arrays(msg)
                 values.append(np.concatenate([pos, quat]))
                 times.append(_stamp(msg, m.timestamp_ns))
             elif key == 'gripper':
                 values.append(float(np.sum(msg.position)))
                 times.append(_stamp(msg, m.timestamp_ns))
             elif key == 'twist_command':
-                values.append(np.concatenate(convert.twist_to_arrays(msg)))
+                values.append(np.concatenate(messages.twist_to_arrays(msg)))
                 times.append(_stamp(msg, m.timestamp_ns))
             elif key == 'joints':
                 values.append(np.asarray(msg.position, dtype=float))

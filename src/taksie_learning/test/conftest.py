@@ -9,8 +9,8 @@ from rclpy.serialization import serialize_message
 from sensor_msgs.msg import CompressedImage
 from std_msgs.msg import Float64, String
 
-from taksie_common import convert
 from taksie_common.bags import BagWriter
+from taksie_ros import convert
 from taksie_learning.episodes import EpisodeTopics
 
 from taksie_common.testing import own_domain

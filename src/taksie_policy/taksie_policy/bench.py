@@ -28,8 +28,9 @@ from sensor_msgs.msg import Image, JointState
 from std_msgs.msg import Bool, String
 
 from taksie_common import contract as c
-from taksie_common import convert, fr3
-from taksie_common.qos import profile
+from taksie_common import fr3
+from taksie_ros import convert
+from taksie_ros.qos import profile
 from taksie_sim_bridge.graph import start, stop
 
 from .core import PolicyRunner

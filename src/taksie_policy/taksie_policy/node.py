@@ -29,9 +29,10 @@ from sensor_msgs.msg import Image, JointState
 from std_msgs.msg import Bool, Float64, String
 
 from taksie_common import contract as c
-from taksie_common import convert, fr3, geometry
-from taksie_common.qos import profile
-from taksie_common.ros import float_param, int_param, spin, text_param
+from taksie_common import fr3, geometry, messages
+from taksie_ros import convert
+from taksie_ros.qos import profile
+from taksie_ros.runtime import float_param, int_param, spin, text_param
 
 from .core import EXECUTION, EXECUTIONS, GRIPPER_SAMPLES, PolicyRunner, PolicyStep, SafetyConfig, UnsafeAction
 from .model import load_policy
@@ -131,8 +132,8 @@ class PolicyNode(Node):
     def _camera(self, msg: Image, stream: str, what: str) -> np.ndarray | None:
         """The frame as RGB, its arrival noted under ``stream``; None (logged) when malformed."""
         try:
-            frame = convert.image_to_rgb(msg)
-        except convert.ImageError as err:
+            frame = messages.image_to_rgb(msg)
+        except messages.ImageError as err:
             self.get_logger().error(f'{what} frame rejected: {err}', throttle_duration_sec=1.0)
             return None
         self.seen[stream] = self.now()
@@ -179,7 +180,7 @@ class PolicyNode(Node):
             self.seen['gripper_state'] = self.now()
 
     def _on_pose(self, msg: PoseStamped) -> None:
-        pos, quat = convert.pose_to_arrays(msg)
+        pos, quat = messages.pose_to_arrays(msg)
         if not (np.all(np.isfinite(pos)) and np.all(np.isfinite(quat))) or abs(np.linalg.norm(quat) - 1) > 1e-3:
             self.get_logger().error(f'pose rejected: {pos} {quat}', throttle_duration_sec=1.0)
             return
@@ -188,8 +189,8 @@ class PolicyNode(Node):
 
     def _on_subgoal(self, msg: Image) -> None:
         try:
-            self.goal = convert.image_to_rgb(msg)
-        except convert.ImageError as err:
+            self.goal = messages.image_to_rgb(msg)
+        except messages.ImageError as err:
             self.get_logger().error(f'subgoal rejected, keeping the previous one: {err}')
 
     def _on_command(self, msg: String) -> None:

@@ -14,7 +14,8 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Image, JointState
 from std_msgs.msg import Bool, Float64
 
-from taksie_common import convert
+from taksie_common import messages
+from taksie_ros import convert
 from taksie_policy.model import PolicyConfig, build_policy, save_policy
 from taksie_policy.node import PolicyNode
 
@@ -98,7 +99,7 @@ def test_streams_clamped_targets_at_the_rate_and_halts_on_estop_and_stale_input(
         rig.spin(2.0)
         rate = (len(rig.targets) - n0) / (time.monotonic() - t0)
         assert 12.0 < rate < 18.0, rate
-        steps = [convert.pose_to_arrays(m)[0] - POS for _, m in rig.targets]
+        steps = [messages.pose_to_arrays(m)[0] - POS for _, m in rig.targets]
         # each 5 cm action is capped to 1.5 cm and moves the previous target; the arm (a fake that
         # never moves) lets the target lead it by at most max_lead, 3 cm
         assert np.linalg.norm(steps[0]) == pytest.approx(0.015, abs=1e-6)
@@ -112,7 +113,7 @@ def test_streams_clamped_targets_at_the_rate_and_halts_on_estop_and_stale_input(
         rig.spin(1.0)
         after = [(t, m) for t, m in rig.targets if t > t_stop]
         assert len(after) <= 2  # at most one step in flight, then the hold target
-        assert np.allclose(convert.pose_to_arrays(after[-1][1])[0], POS)  # held where it is
+        assert np.allclose(messages.pose_to_arrays(after[-1][1])[0], POS)  # held where it is
         assert after[-1][0] - t_stop < 1 / 15 + 0.05
 
         rig.estop.publish(Bool(data=False))
@@ -121,7 +122,7 @@ def test_streams_clamped_targets_at_the_rate_and_halts_on_estop_and_stale_input(
         t_stale = time.monotonic()
         rig.spin(1.5)
         last = rig.targets[-1]
-        assert np.allclose(convert.pose_to_arrays(last[1])[0], POS)  # one hold command, then silence
+        assert np.allclose(messages.pose_to_arrays(last[1])[0], POS)  # one hold command, then silence
         assert last[0] - t_stale < 0.3 + 1 / 15 + 0.1
         assert rig.node.stats['holds'] == 2
     finally:
@@ -152,7 +153,7 @@ def test_survives_malformed_messages_and_holds_on_nan_state(checkpoint):
             rig.pose.publish(convert.pose_stamped(POS, QUAT, 0.0, 'base'))
             rig.spin(0.05)
         assert rig.node.hold_reason.startswith('joint_states stale')
-        assert np.allclose(convert.pose_to_arrays(rig.targets[-1][1])[0], POS)
+        assert np.allclose(messages.pose_to_arrays(rig.targets[-1][1])[0], POS)
     finally:
         rig.close()
 

@@ -20,11 +20,12 @@ from std_msgs.msg import Float64, String
 from std_srvs.srv import Trigger
 
 from taksie_common import contract as c
-from taksie_common import convert, fr3
-from taksie_common.qos import profile
-from taksie_common.ros import float_param, int_param, spin, text_param
+from taksie_common import fr3, messages
 from taksie_common.scene_state import SceneState, SceneStateError
 from taksie_common.tasks import UnknownTaskError
+from taksie_ros import convert
+from taksie_ros.qos import profile
+from taksie_ros.runtime import float_param, int_param, spin, text_param
 
 from .core import POSE_CONTROLS, Bridge, BridgeConfig, CommandRejected, Mode
 from .impedance import ImpedanceGains
@@ -275,7 +276,7 @@ class SimBridgeNode(Node):
         self._rejections[what] = (now, 0)
 
     def _on_pose(self, msg: PoseStamped) -> None:
-        pos, quat = convert.pose_to_arrays(msg)
+        pos, quat = messages.pose_to_arrays(msg)
         try:
             self.bridge.command_pose(pos, quat, msg.header.frame_id)
         except CommandRejected as err:
@@ -284,9 +285,9 @@ class SimBridgeNode(Node):
             self._publish_diagnostics(self.bridge.time)
 
     def _on_twist(self, msg: TwistStamped) -> None:
-        lin, ang = convert.twist_to_arrays(msg)
+        lin, ang = messages.twist_to_arrays(msg)
         try:
-            self.bridge.command_twist(lin, ang, msg.header.frame_id, convert.from_time(msg.header.stamp))
+            self.bridge.command_twist(lin, ang, msg.header.frame_id, messages.from_time(msg.header.stamp))
         except CommandRejected as err:
             self._reject('twist', err)
 

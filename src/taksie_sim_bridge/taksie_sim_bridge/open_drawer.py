@@ -20,9 +20,10 @@ from sensor_msgs.msg import Image
 from std_msgs.msg import Float64, String
 
 from taksie_common import contract as c
-from taksie_common import convert
-from taksie_common.qos import profile
+from taksie_common import messages
 from taksie_common.scene_state import SceneState
+from taksie_ros import convert
+from taksie_ros.qos import profile
 
 from . import graph, scripted
 
@@ -48,7 +49,7 @@ class DrawerClient(Node):
         self.pub_task = self.create_publisher(String, c.SIM_TASK.topic, profile(c.SIM_TASK))
 
     def _on_image(self, msg):
-        self.frame = (convert.from_time(msg.header.stamp), convert.image_to_rgb(msg))
+        self.frame = (messages.from_time(msg.header.stamp), messages.image_to_rgb(msg))
 
     def _on_scene(self, msg):
         self.scene = json.loads(msg.data)
@@ -57,7 +58,7 @@ class DrawerClient(Node):
         self.success = json.loads(msg.data)
 
     def _on_pose(self, msg):
-        self.tcp = convert.pose_to_arrays(msg)[0]
+        self.tcp = messages.pose_to_arrays(msg)[0]
 
     def now(self) -> float:
         return self.get_clock().now().nanoseconds * 1e-9

@@ -21,7 +21,8 @@ from sensor_msgs.msg import CameraInfo, Image, JointState
 from std_msgs.msg import Float64, String
 from std_srvs.srv import Trigger
 
-from taksie_common import convert
+from taksie_common import messages
+from taksie_ros import convert
 from taksie_sim_bridge.node import PARAMETERS, SimBridgeNode
 
 R, B = ReliabilityPolicy.RELIABLE, ReliabilityPolicy.BEST_EFFORT
@@ -109,7 +110,7 @@ class Graph:
         return self.bridge.bridge.time
 
     def tcp(self) -> np.ndarray:
-        return convert.pose_to_arrays(self.latest['/franka_robot_state_broadcaster/current_pose'])
+        return messages.pose_to_arrays(self.latest['/franka_robot_state_broadcaster/current_pose'])
 
     def diagnostic(self) -> DiagnosticStatus:
         return self.latest['/diagnostics'].status[0]
@@ -154,7 +155,7 @@ def test_state_topics_carry_fr3_names_and_rates(graph):
     names = got[-1].name
     assert names == [f'fr3_joint{i}' for i in range(1, 8)] + ['fr3_finger_joint1', 'fr3_finger_joint2']
     assert len(got[-1].effort) == 9  # never empty: rosbags rejects Fast DDS bytes of an empty one
-    stamps = np.array([convert.from_time(m.header.stamp) for m in got])
+    stamps = np.array([messages.from_time(m.header.stamp) for m in got])
     assert np.median(np.diff(stamps)) == pytest.approx(1 / 30, abs=0.003)
     img = graph.latest['/camera/color/image_raw']
     assert (img.width, img.height, img.encoding) == (64, 64, 'rgb8')
@@ -172,18 +173,18 @@ def test_wrist_camera_streams_at_its_rate_with_the_intrinsics_of_its_frames(grap
     img, info = images[-1], infos[-1]
     assert (img.width, img.height, img.encoding) == (*WRIST_SIZE, 'rgb8')
     assert img.header.frame_id == info.header.frame_id == 'wrist_camera_color_optical_frame'
-    stamps = np.array([convert.from_time(m.header.stamp) for m in images])
+    stamps = np.array([messages.from_time(m.header.stamp) for m in images])
     assert np.median(np.diff(stamps)) == pytest.approx(1 / 30, abs=0.003)
-    info_stamps = {convert.from_time(m.header.stamp) for m in infos}
+    info_stamps = {messages.from_time(m.header.stamp) for m in infos}
     assert set(stamps[-10:]) <= info_stamps  # each frame has its CameraInfo, stamped alike
     # stamped the same way as the static camera: both at 30 Hz on the same sim ticks
-    assert set(stamps[-10:]) <= {convert.from_time(m.header.stamp) for m in static}
+    assert set(stamps[-10:]) <= {messages.from_time(m.header.stamp) for m in static}
     width, height = WRIST_SIZE
     f = (height / 2) / math.tan(math.radians(WRIST_FOV) / 2)  # square pixels, vertical FOV
     assert (info.width, info.height) == WRIST_SIZE
     assert np.allclose(info.k, [f, 0, width / 2, 0, f, height / 2, 0, 0, 1])
     assert np.allclose(np.reshape(info.p, (3, 4))[:, :3], np.reshape(info.k, (3, 3)))
-    frame = convert.image_to_rgb(img)
+    frame = messages.image_to_rgb(img)
     assert frame.std() > 10  # a view, not a blank
 
 

@@ -2,7 +2,7 @@
 
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from .contract import Durability, QosSpec, Reliability, Stream
+from taksie_common.contract import Durability, QosSpec, Reliability, Stream
 
 _RELIABILITY = {Reliability.RELIABLE: ReliabilityPolicy.RELIABLE,
                 Reliability.BEST_EFFORT: ReliabilityPolicy.BEST_EFFORT}

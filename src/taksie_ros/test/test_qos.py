@@ -2,7 +2,7 @@
 from rclpy.qos import DurabilityPolicy, ReliabilityPolicy
 
 from taksie_common import contract as c
-from taksie_common.qos import profile
+from taksie_ros.qos import profile
 
 
 def test_profiles_follow_the_contract():

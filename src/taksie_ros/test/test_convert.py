@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 from sensor_msgs.msg import Image
 
-from taksie_common import convert
+from taksie_common import messages
+from taksie_ros import convert
 
 
 def frame(h=4, w=5) -> np.ndarray:
@@ -19,8 +20,8 @@ def test_rgb8_round_trip_keeps_pixels_and_stamp():
     rgb = frame()
     msg = convert.rgb_to_image(rgb, 12.345678901, 'cam')
     assert (msg.height, msg.width, msg.step, msg.encoding) == (4, 5, 15, 'rgb8')
-    assert convert.from_time(msg.header.stamp) == pytest.approx(12.345678901, abs=1e-9)
-    assert np.array_equal(convert.image_to_rgb(msg), rgb)
+    assert messages.from_time(msg.header.stamp) == pytest.approx(12.345678901, abs=1e-9)
+    assert np.array_equal(messages.image_to_rgb(msg), rgb)
 
 
 @pytest.mark.parametrize('encoding, pixels', [
@@ -32,13 +33,13 @@ def test_other_colour_encodings_read_as_rgb(encoding, pixels):
     rgb = frame()
     raw = np.ascontiguousarray(pixels(rgb))
     msg = image(raw.tobytes(), 4, 5, encoding, raw.shape[1] * raw.shape[2])
-    assert np.array_equal(convert.image_to_rgb(msg), rgb)
+    assert np.array_equal(messages.image_to_rgb(msg), rgb)
 
 
 def test_mono8_and_padded_rows():
     gray = np.arange(12, dtype=np.uint8).reshape(3, 4)
     padded = np.concatenate([gray, np.zeros((3, 4), np.uint8)], axis=1)  # step 8 for 4 pixels
-    out = convert.image_to_rgb(image(padded.tobytes(), 3, 4, 'mono8', 8))
+    out = messages.image_to_rgb(image(padded.tobytes(), 3, 4, 'mono8', 8))
     assert out.shape == (3, 4, 3) and np.array_equal(out[:, :, 1], gray)
 
 
@@ -49,15 +50,15 @@ def test_mono8_and_padded_rows():
     (image(b'', 0, 5, 'rgb8', 15), 'empty'),
 ])
 def test_malformed_images_raise_an_error_naming_the_problem(msg, match):
-    with pytest.raises(convert.ImageError, match=match):
-        convert.image_to_rgb(msg)
+    with pytest.raises(messages.ImageError, match=match):
+        messages.image_to_rgb(msg)
 
 
 def test_pose_and_twist_round_trip():
     msg = convert.pose_stamped([0.1, 0.2, 0.3], [0.0, 0.0, 0.6, 0.8], 1.5, 'base')
-    pos, quat = convert.pose_to_arrays(msg)
+    pos, quat = messages.pose_to_arrays(msg)
     assert np.allclose(pos, [0.1, 0.2, 0.3]) and np.allclose(quat, [0, 0, 0.6, 0.8])
-    lin, ang = convert.twist_to_arrays(convert.twist_stamped([1, 2, 3], [4, 5, 6], 0.0, 'base'))
+    lin, ang = messages.twist_to_arrays(convert.twist_stamped([1, 2, 3], [4, 5, 6], 0.0, 'base'))
     assert np.allclose(lin, [1, 2, 3]) and np.allclose(ang, [4, 5, 6])
 
 
