@@ -43,7 +43,7 @@ from taksie_generator.core import SamplingConfig, SubgoalPlanner, text_encoder_f
 from taksie_generator.model import load_generator
 from taksie_learning import episodes, representation, subgoals
 from taksie_learning.checkpoint import CheckpointError
-from taksie_policy.core import EXECUTION, EXECUTIONS, GRIPPER_SAMPLES, PolicyRunner, PolicyStep, SafetyConfig, UnsafeAction, gripper_state, safe_target
+from taksie_policy.core import EXECUTION, EXECUTIONS, GRIPPER_SAMPLES, NOISE, NOISES, PolicyRunner, PolicyStep, SafetyConfig, UnsafeAction, gripper_state, safe_target
 from taksie_policy.model import load_policy
 from taksie_sim_bridge.core import POSE_CONTROLS, Bridge, BridgeConfig, Mode
 from taksie_sim_bridge.impedance import ImpedanceGains
@@ -255,7 +255,7 @@ def _init_worker(args) -> None:
     policy = None
     if args.goals != 'replay':
         runner = PolicyRunner(load_policy(args.policy), execution=args.execution, horizon=args.horizon,
-                              samples=args.samples, gripper_samples=args.gripper_samples)
+                              samples=args.samples, gripper_samples=args.gripper_samples, noise=args.noise)
         policy = PolicyStep(runner, safety, chain=args.integrate)
     wrist = policy.runner.model.config.wrist_size if policy is not None else 0
     bridge = Bridge(BridgeConfig(camera=CameraSpec(width=args.camera, height=args.camera),
@@ -322,6 +322,8 @@ def main(argv=None) -> int:
                          'latest chunk\'s first action')
     ap.add_argument('--horizon', type=int, help='open_loop: actions executed per chunk (default: the chunk)')
     ap.add_argument('--samples', type=int, default=1, help='chunks sampled and averaged per prediction')
+    ap.add_argument('--noise', choices=NOISES, default=NOISE,
+                    help='fresh: new starting noise for every chunk; fixed: one per rollout (the node\'s noise)')
     ap.add_argument('--gripper-samples', type=int, default=GRIPPER_SAMPLES,
                     help='chunks whose mean gripper value decides the gripper (the node\'s gripper_samples)')
     ap.add_argument('--measured', dest='integrate', action='store_false',

@@ -178,15 +178,22 @@ class ChunkExecutor:
 
 
 GRIPPER_SAMPLES = 8
+# 'fresh': every prediction starts from new noise; 'fixed': one starting noise per rollout (from
+# a reset to the next), so that DDIM, deterministic given the noise, maps similar observations to
+# similar chunks and consecutive chunks keep to one of the demonstrations' modes
+NOISES = ('fresh', 'fixed')
+NOISE = 'fresh'
 
 
 def draw_chunk(model: DiffusionPolicy, obs: torch.Tensor, generator: torch.Generator, scheduler,
-               samples: int = 1, gripper_samples: int = GRIPPER_SAMPLES) -> np.ndarray:
+               samples: int = 1, gripper_samples: int = GRIPPER_SAMPLES, noise: torch.Tensor | None = None) -> np.ndarray:
     """One chunk ``(C, 7)`` for one observation embedding ``(1, E)``: ``max(samples,
-    gripper_samples)`` chunks drawn in one batch, the motion the mean of the first ``samples``, the
-    gripper command the mean of the first ``gripper_samples`` (:class:`PolicyRunner`)."""
+    gripper_samples)`` chunks drawn in one batch (from ``noise`` where given), the motion the mean
+    of the first ``samples``, the gripper command the mean of the first ``gripper_samples``
+    (:class:`PolicyRunner`)."""
     with torch.no_grad():
-        chunks = model.act(obs.expand(max(samples, gripper_samples), -1), generator=generator, scheduler=scheduler)
+        chunks = model.act(obs.expand(max(samples, gripper_samples), -1), generator=generator, scheduler=scheduler,
+                           noise=noise)
     out = chunks[:samples].mean(0)
     out[:, 6] = chunks[:gripper_samples, :, 6].mean(0)
     return out.numpy()
@@ -206,17 +213,22 @@ class PolicyRunner:
     then changes the gripper only when most samples agree."""
 
     def __init__(self, model: DiffusionPolicy, *, seed: int = 0, execution: str = EXECUTION,
-                 horizon: int | None = None, samples: int = 1, gripper_samples: int = GRIPPER_SAMPLES) -> None:
+                 horizon: int | None = None, samples: int = 1, gripper_samples: int = GRIPPER_SAMPLES,
+                 noise: str = NOISE) -> None:
         if samples < 1:
             raise ValueError(f'samples: must be at least 1, got {samples}')
         if gripper_samples < 1:
             raise ValueError(f'gripper_samples: must be at least 1, got {gripper_samples}')
+        if noise not in NOISES:
+            raise ValueError(f'noise: {noise!r} is not one of {NOISES}')
         self.model = model.eval()
         self.scheduler = inference_scheduler(model.config)
         self.executor = ChunkExecutor(model.config.chunk, execution, horizon)
         self.samples = samples
         self.gripper_samples = gripper_samples
+        self.noise = noise
         self.generator = torch.Generator().manual_seed(seed)
+        self._noise = None  # noise 'fixed': the starting noise of every prediction until a reset
 
     @property
     def step(self) -> int:
@@ -228,8 +240,10 @@ class PolicyRunner:
 
     def reset(self, gripper: float | None = None) -> None:
         """Forget buffered predictions (a new goal, or after a hold); ``gripper`` (+1 open, -1
-        closed) is the gripper's state now, where the next rollout starts from it."""
+        closed) is the gripper's state now, where the next rollout starts from it. With noise
+        'fixed' the next prediction draws a new starting noise."""
         self.executor.reset(gripper)
+        self._noise = None
 
     def prepare(self, image: np.ndarray, size: int | None = None) -> torch.Tensor:
         return images_to_input(resize_frames(np.asarray(image)[None], size or self.model.config.image_size))
@@ -244,7 +258,13 @@ class PolicyRunner:
                                     None if text is None else torch.as_tensor(text, dtype=torch.float32)[None],
                                     None if state is None else torch.as_tensor(state, dtype=torch.float32)[None],
                                     None if wrist is None else self.prepare(wrist, c.wrist_size))
-        return draw_chunk(self.model, obs, self.generator, self.scheduler, self.samples, self.gripper_samples)
+        noise = None
+        if self.noise == 'fixed':
+            if self._noise is None:
+                n = max(self.samples, self.gripper_samples)
+                self._noise = torch.randn((n, c.chunk * 7), generator=self.generator)
+            noise = self._noise
+        return draw_chunk(self.model, obs, self.generator, self.scheduler, self.samples, self.gripper_samples, noise)
 
     def act(self, frame: np.ndarray, goal: np.ndarray | None = None, text: np.ndarray | None = None,
             state: np.ndarray | None = None, wrist: np.ndarray | None = None) -> np.ndarray:

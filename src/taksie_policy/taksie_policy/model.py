@@ -246,12 +246,18 @@ class DiffusionPolicy(nn.Module):
 
     @torch.no_grad()
     def act(self, obs: torch.Tensor, *, generator: torch.Generator | None = None,
-            scheduler: DDIMScheduler | None = None) -> torch.Tensor:
-        """Sample chunks ``(B, C, 7)`` in real units from observation embeddings ``(B, E)``."""
+            scheduler: DDIMScheduler | None = None, noise: torch.Tensor | None = None) -> torch.Tensor:
+        """Sample chunks ``(B, C, 7)`` in real units from observation embeddings ``(B, E)``;
+        ``noise`` ``(B, C * 7)`` is the starting noise (default: drawn from ``generator``). DDIM
+        with eta 0 is deterministic given it."""
         c = self.config
         scheduler = scheduler or inference_scheduler(c)
         scheduler.set_timesteps(c.inference_steps)
-        x = torch.randn((obs.shape[0], c.chunk * ACTION_DIM), generator=generator).to(obs)
+        if noise is None:
+            noise = torch.randn((obs.shape[0], c.chunk * ACTION_DIM), generator=generator)
+        elif tuple(noise.shape) != (obs.shape[0], c.chunk * ACTION_DIM):
+            raise ValueError(f'noise must be {(obs.shape[0], c.chunk * ACTION_DIM)}, got {tuple(noise.shape)}')
+        x = noise.to(obs)
         for t in scheduler.timesteps:
             eps = self(x, t.expand(obs.shape[0]).to(obs.device), obs)
             x = scheduler.step(eps, t, x, eta=0.0, return_dict=False)[0]

@@ -34,7 +34,7 @@ from taksie_ros import convert
 from taksie_ros.qos import profile
 from taksie_ros.runtime import float_param, int_param, spin, text_param
 
-from .core import EXECUTION, EXECUTIONS, GRIPPER_SAMPLES, PolicyRunner, PolicyStep, SafetyConfig, UnsafeAction
+from .core import EXECUTION, EXECUTIONS, GRIPPER_SAMPLES, NOISE, NOISES, PolicyRunner, PolicyStep, SafetyConfig, UnsafeAction
 from .model import load_policy
 
 _SAFE = SafetyConfig()
@@ -54,6 +54,7 @@ PARAMETERS = {
     'execution': (EXECUTION, text_param('how chunks become commands: ' + ', '.join(EXECUTIONS))),
     'horizon': (0, int_param(0, 1000, 'open_loop: actions executed per chunk; 0: the whole chunk')),
     'seed': (0, int_param(0, 2 ** 31 - 1, 'seed of the sampling noise')),
+    'noise': (NOISE, text_param('fresh: new starting noise for every chunk; fixed: one from each hold (the start of a run) on')),
     'gripper_samples': (GRIPPER_SAMPLES, int_param(1, 64, 'chunks sampled per prediction whose mean gripper value decides the gripper')),
     'threads': (1, int_param(0, 256, 'torch CPU threads; 0 keeps torch\'s default. More threads than '
                                      'free cores stall the 15 Hz stream when the generator is busy')),
@@ -75,7 +76,8 @@ class PolicyNode(Node):
         if p['execution'] not in EXECUTIONS:
             raise ValueError(f"execution: one of {EXECUTIONS}, got {p['execution']!r}")
         self.runner = PolicyRunner(load_policy(p['checkpoint']), seed=p['seed'], execution=p['execution'],
-                                   horizon=p['horizon'] or None, gripper_samples=p['gripper_samples'])
+                                   horizon=p['horizon'] or None, gripper_samples=p['gripper_samples'],
+                                   noise=p['noise'])
         self.language = self.runner.model.config.goal == 'language'
         self.text = None
         if self.language:

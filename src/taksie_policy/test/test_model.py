@@ -171,6 +171,18 @@ def test_the_gripper_follows_the_mean_of_its_samples_and_the_motion_one_sample(t
         PolicyRunner(build_policy(tiny_config), gripper_samples=0)
 
 
+def test_fixed_noise_gives_one_chunk_per_observation_until_a_reset(tiny_config):
+    runner = PolicyRunner(small_steps(tiny_config), noise='fixed', gripper_samples=1)
+    first, again = runner.predict(FRAMES[0], FRAMES[1]), runner.predict(FRAMES[0], FRAMES[1])
+    assert np.array_equal(first, again)
+    runner.reset()
+    assert not np.array_equal(first, runner.predict(FRAMES[0], FRAMES[1]))
+    fresh = PolicyRunner(small_steps(tiny_config), gripper_samples=1)
+    assert not np.array_equal(fresh.predict(FRAMES[0], FRAMES[1]), fresh.predict(FRAMES[0], FRAMES[1]))
+    with pytest.raises(ValueError, match='noise'):
+        PolicyRunner(build_policy(tiny_config), noise='sometimes')
+
+
 def small_steps(config):
     """A model whose sampled actions are millimetres, as trained ones are."""
     model = build_policy(config)
