@@ -65,3 +65,28 @@ def test_the_ros_free_modules_import_without_ros():
     assert 'taksie_learning.episodes' in names and 'taksie_common.bags' in names
     run = subprocess.run([sys.executable, '-c', BLOCKER, *names], capture_output=True, text=True, timeout=300)
     assert run.returncode == 0, run.stdout + run.stderr[-2000:]
+
+
+# Each node's parameter file lists the node's parameters with the node's own defaults.
+PARAMETER_FILES = {
+    'taksie_sim_bridge/config/sim_bridge.yaml': ('taksie_sim_bridge.node', 'sim_bridge'),
+    'taksie_evaluator/config/evaluator.yaml': ('taksie_evaluator.node', 'evaluator'),
+    'taksie_generator/config/generator.yaml': ('taksie_generator.node', 'generator'),
+    'taksie_policy/config/policy.yaml': ('taksie_policy.node', 'policy'),
+    'taksie_demos/config/replay.yaml': ('taksie_demos.replay', 'replay'),
+}
+
+
+@pytest.mark.parametrize('path', sorted(PARAMETER_FILES))
+def test_each_parameter_file_matches_its_node(path):
+    import importlib
+
+    import yaml
+    module, node = PARAMETER_FILES[path]
+    # a parameter declared by type only (no default, e.g. an unset string array) is not listed
+    declared = {name: default for name, (default, _) in importlib.import_module(module).PARAMETERS.items()
+                if isinstance(default, (bool, int, float, str, list))}
+    listed = yaml.safe_load((SRC / path).read_text())[node]['ros__parameters']
+    assert sorted(listed) == sorted(declared), f'{path} lists {sorted(set(listed) ^ set(declared))} unlike {module}'
+    differ = {k: (listed[k], declared[k]) for k in declared if listed[k] != declared[k]}
+    assert not differ, f'{path}: (file, node) defaults differ: {differ}'

@@ -46,6 +46,7 @@ from std_srvs.srv import Trigger
 
 from taksie_common import bags, chains, tasks
 from taksie_common import contract as c
+from taksie_common.contract import CONTROL_RATE
 from taksie_ros import convert
 from taksie_ros.qos import profile
 from taksie_demos.operator_node import SETTLE_START, DemoClient, Driver, episode_seed, start_scene
@@ -55,7 +56,6 @@ from .filmstrip import filmstrip
 from .report import wilson
 from .runner import Graph, GraphError, NodeSpec, apply_overrides, parse_set
 
-CONTROL_RATE = 15.0
 CHAIN_LENGTH = 5
 CHAIN_GOALS = ('generated', 'language')  # chains need no demo: its scene is random
 

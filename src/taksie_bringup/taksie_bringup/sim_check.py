@@ -36,7 +36,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from taksie_common import tasks
+from taksie_common import contract, tasks
 from taksie_demos.operator import PRELUDE_TASKS, Operator, Style, arrange
 from taksie_evaluator.core import EvaluatorConfig, ProgressEvaluator
 from taksie_generator.core import SamplingConfig, SubgoalPlanner, text_encoder_for
@@ -51,7 +51,7 @@ from taksie_sim_bridge.world import CameraSpec, WristCameraSpec
 
 from .report import rate_cell, table, wilson
 
-CONTROL_RATE = 15.0
+CONTROL_RATE = contract.CONTROL_RATE
 SETTLE_TICKS = 48  # 0.2 s at 240 Hz, as the operator's SETTLE_START
 PRELUDE_STEPS = 450  # control steps the operator may take to grasp the block (its own MAX_STEPS)
 

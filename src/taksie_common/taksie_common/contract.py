@@ -28,6 +28,11 @@ class QosSpec:
 
 RELIABLE_10 = QosSpec(Reliability.RELIABLE, 10)
 BEST_EFFORT_1 = QosSpec(Reliability.BEST_EFFORT, 1)
+# Hz: the rate demonstrations are labelled at and the policy commands at (the paper's 15 Hz; real
+# demos recorded at 30 Hz are downsampled to it). A policy checkpoint records the rate it was
+# trained at and the policy node refuses to run at another.
+CONTROL_RATE = 15.0
+
 SENSOR_DATA = QosSpec(Reliability.BEST_EFFORT, 5)  # rclpy's qos_profile_sensor_data
 LATCHED = QosSpec(Reliability.RELIABLE, 1, Durability.TRANSIENT_LOCAL)
 

@@ -27,11 +27,11 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from taksie_common import geometry, tasks
+from taksie_common.contract import CONTROL_RATE
 from taksie_common.scene_state import SceneState
 
 from . import skills
 
-CONTROL_RATE = 15.0  # Hz
 NOMINAL_SPEED = 0.1  # m/s of a person at pace 1 on a SpaceMouse
 MAX_SPEED = 0.22  # m/s: the operator never asks for more (the arm's cap is 0.25)
 MIN_SPEED = 0.02  # m/s: the slowest a person steers a move that has not arrived

@@ -26,6 +26,7 @@ from std_srvs.srv import SetBool, Trigger
 
 from taksie_common import contract as c
 from taksie_common import messages, tasks
+from taksie_common.contract import CONTROL_RATE
 from taksie_common.scene_state import SceneState
 from taksie_ros import convert
 from taksie_ros.qos import profile
@@ -33,7 +34,6 @@ from taksie_ros.qos import profile
 from .operator import PRELUDE_TASKS, STYLES, Operator, Style, arrange
 from .teleop import TELEOP_ENABLE, TELEOP_GRIPPER, TELEOP_TWIST
 
-CONTROL_RATE = 15.0  # Hz: the operator's hand updates the device this often
 SETTLE = 0.5  # s of sim time after the operator lets go, before success is read
 SETTLE_START = 0.2  # s of sim time after the scene is set, before the demonstration starts
 STEP_BUDGET = 400  # control steps a demonstration may take (CALVIN allows 360 per task)

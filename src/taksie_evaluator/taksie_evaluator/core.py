@@ -14,6 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from taksie_common.contract import CONTROL_RATE
 from taksie_learning.representation import Encoder, cosine_similarity
 
 EPS = 1e-6  # steps: stamps in float seconds must not make step 20 read as 19.999999
@@ -23,7 +24,7 @@ EPS = 1e-6  # steps: stamps in float seconds must not make step 20 read as 19.99
 class EvaluatorConfig:
     delta: float = 0.96  # similarity at which a subgoal counts as reached
     lam: int = 20  # control steps a subgoal may be held
-    control_rate: float = 15.0  # Hz: what one control step is
+    control_rate: float = CONTROL_RATE  # Hz: what one control step is
 
     def __post_init__(self):
         if not (math.isfinite(self.delta) and -1.0 < self.delta <= 1.0):

@@ -25,9 +25,9 @@ from taksie_learning.representation import EncoderConfig
 from .core import EvaluatorConfig, ProgressEvaluator
 
 PARAMETERS = {
-    'delta': (0.96, float_param(-1.0, 1.0, 'similarity at which a subgoal counts as reached')),
-    'lambda': (20, int_param(1, 100000, 'control steps a subgoal may be held before a new one')),
-    'control_rate': (15.0, float_param(0.1, 1000.0, 'control steps per second (Hz)')),
+    'delta': (EvaluatorConfig.delta, float_param(-1.0, 1.0, 'similarity at which a subgoal counts as reached')),
+    'lambda': (EvaluatorConfig.lam, int_param(1, 100000, 'control steps a subgoal may be held before a new one')),
+    'control_rate': (EvaluatorConfig.control_rate, float_param(0.1, 1000.0, 'control steps per second (Hz)')),
     'encoder': ('checkpoints/representation', text_param(
         'trained encoder checkpoint directory; empty to use kind (and weights)')),
     'kind': ('pixels', text_param('without encoder: pixels, or r3m / liv with weights')),

@@ -35,18 +35,19 @@ from .core import SamplingConfig, SubgoalPlanner, text_encoder_for
 from .model import load_generator
 from .sampling import Interrupted
 
+_SAMPLING = SamplingConfig()  # the one source of the sampling defaults
 PARAMETERS = {
     'checkpoint': ('checkpoints/generator', text_param('generator checkpoint directory')),
     'encoder': ('checkpoints/representation', text_param(
         'representation M the generator was trained with (feeds the progress GRU)')),
     'text_encoder': ('', text_param('CLIP text encoder directory; empty: the pretrained model\'s CLIP, '
                                     'or the packaged MiniLM')),
-    'steps': (10, int_param(1, 1000, 'DDIM steps per subgoal (paper: 50)')),
-    'text_scale': (2.5, float_param(0.0, 20.0, 'text guidance scale s_txt')),
-    'image_scale': (2.5, float_param(0.0, 20.0, 'image guidance scale s_img')),
-    'seed': (0, int_param(0, 2 ** 31 - 1, 'subgoal i of an episode samples with seed + i')),
-    'negative_prompts': (True, text_param('antonym negative prompts from the task table')),
-    'progress': (True, text_param('feed the progress history to the GRU (false: the ablation)')),
+    'steps': (_SAMPLING.steps, int_param(1, 1000, 'DDIM steps per subgoal (paper: 50)')),
+    'text_scale': (_SAMPLING.text_scale, float_param(0.0, 20.0, 'text guidance scale s_txt')),
+    'image_scale': (_SAMPLING.image_scale, float_param(0.0, 20.0, 'image guidance scale s_img')),
+    'seed': (_SAMPLING.seed, int_param(0, 2 ** 31 - 1, 'subgoal i of an episode samples with seed + i')),
+    'negative_prompts': (_SAMPLING.negative_prompts, text_param('antonym negative prompts from the task table')),
+    'progress': (_SAMPLING.progress, text_param('feed the progress history to the GRU (false: the ablation)')),
     'image_topic': (c.CAMERA_IMAGE.topic, text_param('camera image topic')),
     'threads': (1, int_param(0, 256, 'torch CPU threads for sampling; 0 keeps torch\'s default. One '
                                      'leaves the other core of a 2-core machine to the policy')),

@@ -175,7 +175,7 @@ def _image(msg, msgtype: str) -> np.ndarray:
     return messages.image_to_rgb(msg)
 
 
-def decode(bag: Path, topics: EpisodeTopics = EpisodeTopics(), *, rate: float = 15.0) -> Episode:
+def decode(bag: Path, topics: EpisodeTopics = EpisodeTopics(), *, rate: float = contract.CONTROL_RATE) -> Episode:
     """Reads one bag into an Episode (no cache)."""
     bag = Path(bag)
     with open_bag(bag) as reader:
@@ -286,7 +286,7 @@ def _cache_key(bag: Path, topics: EpisodeTopics, rate: float) -> str:
     return h.hexdigest()[:16]
 
 
-def load(bag: Path, topics: EpisodeTopics = EpisodeTopics(), *, rate: float = 15.0,
+def load(bag: Path, topics: EpisodeTopics = EpisodeTopics(), *, rate: float = contract.CONTROL_RATE,
          cache: Path | None = CACHE) -> Episode:
     """An episode from the cache, decoding the bag the first time."""
     bag = Path(bag)
@@ -326,7 +326,7 @@ def _warm(job: tuple) -> str | None:
     return None
 
 
-def warm_cache(bags: list, topics: EpisodeTopics = EpisodeTopics(), *, rate: float = 15.0,
+def warm_cache(bags: list, topics: EpisodeTopics = EpisodeTopics(), *, rate: float = contract.CONTROL_RATE,
                cache: Path = CACHE, log=print, workers: int = 2) -> None:
     """Decode the ``bags`` not yet in the cache, ``workers`` processes at a time."""
     import multiprocessing
@@ -336,7 +336,7 @@ def warm_cache(bags: list, topics: EpisodeTopics = EpisodeTopics(), *, rate: flo
                 log(message)
 
 
-def iter_all(root: Path, topics: EpisodeTopics = EpisodeTopics(), *, rate: float = 15.0,
+def iter_all(root: Path, topics: EpisodeTopics = EpisodeTopics(), *, rate: float = contract.CONTROL_RATE,
              cache: Path | None = CACHE, skip_bad: bool = True, log=print, workers: int = 1):
     """Episodes of every bag under root, one at a time; a bag that cannot be read is reported and
     skipped. With ``workers`` > 1 the bags not yet cached are decoded into the cache by that many
@@ -353,7 +353,7 @@ def iter_all(root: Path, topics: EpisodeTopics = EpisodeTopics(), *, rate: float
             log(f'skipping {bag}: {err}')
 
 
-def load_all(root: Path, topics: EpisodeTopics = EpisodeTopics(), *, rate: float = 15.0,
+def load_all(root: Path, topics: EpisodeTopics = EpisodeTopics(), *, rate: float = contract.CONTROL_RATE,
              cache: Path | None = CACHE, skip_bad: bool = True, log=print, workers: int = 1) -> list:
     """Episodes of every bag under root; a bag that cannot be read is reported and skipped."""
     return list(iter_all(root, topics, rate=rate, cache=cache, skip_bad=skip_bad, log=log, workers=workers))
@@ -392,7 +392,7 @@ def add_arguments(parser) -> None:
     parser.add_argument('--topic', action='append', default=[], metavar='KEY=/TOPIC',
                         help='where a stream is in the bags, e.g. image=/rs/color/image_raw/compressed '
                              f'(keys: {", ".join(f.name for f in fields(EpisodeTopics))})')
-    parser.add_argument('--rate', type=float, default=15.0, help='episode rate (Hz)')
+    parser.add_argument('--rate', type=float, default=contract.CONTROL_RATE, help='episode rate (Hz)')
     parser.add_argument('--val-fraction', type=float, default=0.1,
                         help='share of the episodes held out (by a hash of their names)')
     parser.add_argument('--no-cache', action='store_true', help='decode the bags without the cache')

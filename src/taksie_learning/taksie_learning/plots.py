@@ -11,6 +11,7 @@ matplotlib.use('Agg')
 import matplotlib.pyplot as plt  # noqa: E402  (after choosing the backend)
 import numpy as np  # noqa: E402
 
+from taksie_common.contract import CONTROL_RATE  # noqa: E402
 from taksie_learning.subgoals import smooth  # noqa: E402
 
 MAX_THUMBS = 10
@@ -18,7 +19,7 @@ MAX_THUMBS = 10
 
 def plot_selection(frames: np.ndarray, embeddings: np.ndarray, keys: Sequence[int],
                    path: str | os.PathLike[str], *, frac: float = 1 / 6, reference: str = 'final',
-                   title: str = '', hz: float = 15.0) -> Path:
+                   title: str = '', hz: float = CONTROL_RATE) -> Path:
     """Write a PNG: distance of each frame to the ``reference`` frame ('final' or 'start'), its
     LOWESS (``frac``), vertical marks at ``keys``, and thumbnails of the key frames below
     (at most ``MAX_THUMBS``, evenly chosen). frames: uint8 (T, H, W, 3); embeddings: (T, D)."""

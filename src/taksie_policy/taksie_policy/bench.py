@@ -123,7 +123,7 @@ def main(argv=None) -> int:
     feeder = Feeder(args.size)
     ex = SingleThreadedExecutor()
     ex.add_node(feeder)
-    policy = start('taksie_policy', 'node', {'checkpoint': str(args.checkpoint), 'control_rate': 15.0})
+    policy = start('taksie_policy', 'node', {'checkpoint': str(args.checkpoint), 'control_rate': c.CONTROL_RATE})
     generator = None
     phases = {}
     try:
@@ -141,7 +141,7 @@ def main(argv=None) -> int:
             spin(0.1)
         feeder.arrivals.clear()
         spin(args.seconds)
-        phases['idle'] = intervals(feeder.arrivals, 15.0)
+        phases['idle'] = intervals(feeder.arrivals, c.CONTROL_RATE)
         generator = start('taksie_generator', 'node', {'checkpoint': str(args.generator),
                                                        'encoder': str(args.encoder)})
         feeder.command.publish(String(data='open the drawer'))

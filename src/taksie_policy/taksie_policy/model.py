@@ -32,6 +32,7 @@ from diffusers import DDIMScheduler, DDPMScheduler
 from torch import nn
 from torch.nn import functional as F
 
+from taksie_common import contract
 from taksie_learning import checkpoint
 
 from .data import STATE_DIMS
@@ -55,7 +56,7 @@ class PolicyConfig:
     text_dim: int = 384  # pooled sentence embedding (MiniLM-L6), language goals only
     state_dim: int = 0  # robot state input: 0 none, 8 = 7 arm joints + gripper width, 14 = and the TCP's last motion
     wrist_size: int = 0  # hand camera input: 0 none, else its image size (px)
-    control_rate: float = 15.0  # Hz the actions were labelled at; the node must run at it
+    control_rate: float = contract.CONTROL_RATE  # Hz the actions were labelled at; the node must run at it
     chunk: int = 4  # actions predicted per step
     hidden: int = 256
     blocks: int = 3

@@ -40,7 +40,7 @@ from .model import load_policy
 _SAFE = SafetyConfig()
 PARAMETERS = {
     'checkpoint': ('checkpoints/policy', text_param('policy checkpoint directory')),
-    'control_rate': (15.0, float_param(1.0, 1000.0, 'commands per second (Hz); the policy was trained at 15')),
+    'control_rate': (c.CONTROL_RATE, float_param(1.0, 1000.0, 'commands per second (Hz); the checkpoint says what it was trained at')),
     'command_mode': ('pose', text_param('pose: /target_pose targets (CRISP); twist: Servo twists')),
     'input_timeout': (0.5, float_param(0.01, 10.0, 'camera / joint state / pose older than this holds the arm (s)')),
     'max_step': (_SAFE.max_step, float_param(0.0001, 0.1, 'translation cap per control step (m)')),

@@ -25,12 +25,13 @@ from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 
+from taksie_common.contract import CONTROL_RATE
+
 from . import scripted
 from .core import Bridge, BridgeConfig
 from .node import SimBridgeNode
 from .world import CameraSpec, WristCameraSpec
 
-CONTROL_RATE = 15.0
 
 
 def bench_core(size: int, wrist_size: int, seconds: float) -> dict:

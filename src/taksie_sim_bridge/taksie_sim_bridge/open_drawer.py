@@ -21,13 +21,13 @@ from std_msgs.msg import Float64, String
 
 from taksie_common import contract as c
 from taksie_common import messages
+from taksie_common.contract import CONTROL_RATE
 from taksie_common.scene_state import SceneState
 from taksie_ros import convert
 from taksie_ros.qos import profile
 
 from . import graph, scripted
 
-CONTROL_RATE = 15.0
 
 
 class DrawerClient(Node):
