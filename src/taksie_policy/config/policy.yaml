@@ -18,5 +18,5 @@ policy:
     horizon: 0  # open_loop: actions executed per chunk; 0: the whole chunk
     seed: 0
     noise: "fresh"  # fresh: new starting noise for every chunk; fixed: one from each hold (the start of a run) on
-    gripper_samples: 8  # chunks sampled per prediction; their mean gripper value decides the gripper
+    gripper_samples: 1  # chunks sampled per prediction; their mean gripper value decides the gripper
     threads: 1  # torch CPU threads (0: torch's default)

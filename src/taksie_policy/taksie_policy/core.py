@@ -177,7 +177,7 @@ class ChunkExecutor:
         return action
 
 
-GRIPPER_SAMPLES = 8
+GRIPPER_SAMPLES = 1  # measured: the mean of 8 did not raise the success rate (README, fourth round)
 # 'fresh': every prediction starts from new noise; 'fixed': one starting noise per rollout (from
 # a reset to the next), so that DDIM, deterministic given the noise, maps similar observations to
 # similar chunks and consecutive chunks keep to one of the demonstrations' modes
@@ -209,8 +209,9 @@ class PolicyRunner:
     sample of it scatters: on training windows whose labels are all "open", 6.7 % of single-sample
     chunks held a step below -0.5 (which closes the hand above the block, a failure the demos
     never recover from), 2.2 % with the mean of 8; for "closed" chunks (a dropped block) 4.0 % and
-    0.8 %. The mean estimates how sure the model is, and the hysteresis of :class:`ChunkBuffer`
-    then changes the gripper only when most samples agree."""
+    0.8 %. With the mean the hysteresis of :class:`ChunkBuffer` changes the gripper only when most
+    samples agree; in closed loop it completed no more tasks (47 against 54 of 135), so one sample
+    stays the default."""
 
     def __init__(self, model: DiffusionPolicy, *, seed: int = 0, execution: str = EXECUTION,
                  horizon: int | None = None, samples: int = 1, gripper_samples: int = GRIPPER_SAMPLES,
