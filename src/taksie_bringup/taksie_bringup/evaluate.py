@@ -47,13 +47,13 @@ from std_srvs.srv import Trigger
 from taksie_common import bags, chains, tasks
 from taksie_common import contract as c
 from taksie_common.contract import CONTROL_RATE
-from taksie_ros import convert
-from taksie_ros.qos import profile
 from taksie_demos.operator_node import SETTLE_START, DemoClient, Driver, episode_seed, start_scene
 from taksie_learning import episodes, representation, subgoals
+from taksie_ros import convert
+from taksie_ros.qos import profile
 
 from .filmstrip import filmstrip
-from .report import wilson
+from taksie_common.report import table, wilson
 from .runner import Graph, GraphError, NodeSpec, apply_overrides, parse_set
 
 CHAIN_LENGTH = 5
@@ -402,34 +402,25 @@ def report(results: dict, args, chain_results: dict | None = None) -> str:
     success of 1..5 tasks in a row and the average length), each with 95 % Wilson intervals."""
     lines = []
     if any(results.values()):
-        lines += [f'Single tasks: {args.steps} steps max, demos from {args.demos}.', '',
-                  '| method | success | 95 % CI | rollouts | ended by a reflex |', '|---|---|---|---|---|']
-        for name, rows in results.items():
-            if not rows:
-                continue
+        shown = {name: rows for name, rows in results.items() if rows}
+        method_rows = []
+        for name, rows in shown.items():
             k, n = sum(r['success'] for r in rows), len(rows)
             lo, hi = wilson(k, n)
-            reflexes = sum(bool(r.get('reflex')) for r in rows)
-            lines.append(f'| {name} ({METHODS[name].description}) | {100 * k / max(n, 1):.1f} % | '
-                         f'{100 * lo:.1f}-{100 * hi:.1f} % | {n} | {reflexes} |')
-        shown = {name: rows for name, rows in results.items() if rows}
-        task_names = sorted({r['task'] for rows in shown.values() for r in rows})
-        lines += ['', '| task | ' + ' | '.join(shown) + ' |', '|---|' + '---|' * len(shown)]
-        for t in task_names:
-            cells = []
-            for rows in shown.values():
-                mine = [r for r in rows if r['task'] == t]
-                cells.append(f'{sum(r["success"] for r in mine)}/{len(mine)}')
-            lines.append(f'| {t} | ' + ' | '.join(cells) + ' |')
+            method_rows.append([f'{name} ({METHODS[name].description})', f'{100 * k / max(n, 1):.1f} %',
+                                f'{100 * lo:.1f}-{100 * hi:.1f} %', n, sum(bool(r.get('reflex')) for r in rows)])
+        task_rows = []
+        for t in sorted({r['task'] for rows in shown.values() for r in rows}):
+            mine = [[r for r in rows if r['task'] == t] for rows in shown.values()]
+            task_rows.append([t] + [f'{sum(r["success"] for r in m)}/{len(m)}' for m in mine])
+        lines += [f'Single tasks: {args.steps} steps max, demos from {args.demos}.', '',
+                  table(['method', 'success', '95 % CI', 'rollouts', 'ended by a reflex'], method_rows),
+                  table(['task'] + list(shown), task_rows).rstrip('\n')]
     chain_results = {k: v for k, v in (chain_results or {}).items() if v}
     if chain_results:
         if lines:
             lines.append('')
-        lines += [f'Chains of {CHAIN_LENGTH} tasks (LH-MTLC: no reset between tasks, the first failure ends '
-                  f'the chain), {args.steps} steps max per task; % of chains completing 1..{CHAIN_LENGTH} '
-                  'tasks in a row [95 % CI].', '',
-                  '| method | chains | ' + ' | '.join(str(i) for i in range(1, CHAIN_LENGTH + 1))
-                  + ' | avg. len. |', '|---|---|' + '---|' * (CHAIN_LENGTH + 1)]
+        chain_rows = []
         for name, rows in chain_results.items():
             n = len(rows)
             cells = []
@@ -437,8 +428,12 @@ def report(results: dict, args, chain_results: dict | None = None) -> str:
                 k = sum(r['completed'] >= i for r in rows)
                 lo, hi = wilson(k, n)
                 cells.append(f'{100 * k / n:.0f} % [{100 * lo:.0f}-{100 * hi:.0f}]')
-            avg = sum(r['completed'] for r in rows) / n
-            lines.append(f'| {name} | {n} | ' + ' | '.join(cells) + f' | {avg:.2f} |')
+            chain_rows.append([name, n] + cells + [f'{sum(r["completed"] for r in rows) / n:.2f}'])
+        lines += [f'Chains of {CHAIN_LENGTH} tasks (LH-MTLC: no reset between tasks, the first failure ends '
+                  f'the chain), {args.steps} steps max per task; % of chains completing 1..{CHAIN_LENGTH} '
+                  'tasks in a row [95 % CI].', '',
+                  table(['method', 'chains'] + [str(i) for i in range(1, CHAIN_LENGTH + 1)] + ['avg. len.'],
+                        chain_rows).rstrip('\n')]
     return '\n'.join(lines) + '\n'
 
 

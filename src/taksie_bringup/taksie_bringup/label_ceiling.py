@@ -26,6 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
+from taksie_common.report import table
 from taksie_learning import episodes
 
 STILL = (5e-4, 5e-3)  # m, rad per step (7.5 mm/s, 0.075 rad/s): below both, a label stands still
@@ -95,20 +96,19 @@ def measure(eps: list) -> list:
     return rows
 
 
-def table(rows: list, title: str) -> str:
+def summary_table(rows: list, title: str) -> str:
     def mean(key):
         vals = [r[key] for r in rows if key in r]
         return float(np.mean(vals)) if vals else float('nan')
-    lines = [title, '', '| task | demos | pace min..max (m/s) | pace CV | zero labels inside | 1-NN R^2 | 5-NN R^2 '
-                        '| 5-NN R^2 with the last motion |', '|---|---|---|---|---|---|---|---|']
-    for r in rows:
-        lines.append(f'| {r["task"]} | {r["demos"]} | {r["speed_min"]:.3f}..{r["speed_max"]:.3f} | '
-                     f'{r["speed_cv"]:.2f} | {100 * r["zero_share"]:.1f} % | {r.get("nn_r2", float("nan")):.2f} | '
-                     f'{r.get("knn5_r2", float("nan")):.2f} | {r.get("knn5_motion_r2", float("nan")):.2f} |')
-    lines.append(f'| **mean** | {sum(r["demos"] for r in rows)} | | {mean("speed_cv"):.2f} | '
-                 f'{100 * mean("zero_share"):.1f} % | {mean("nn_r2"):.2f} | {mean("knn5_r2"):.2f} | '
-                 f'{mean("knn5_motion_r2"):.2f} |')
-    return '\n'.join(lines) + '\n'
+    nan = float('nan')
+    cells = [[r['task'], r['demos'], f'{r["speed_min"]:.3f}..{r["speed_max"]:.3f}', f'{r["speed_cv"]:.2f}',
+              f'{100 * r["zero_share"]:.1f} %', f'{r.get("nn_r2", nan):.2f}', f'{r.get("knn5_r2", nan):.2f}',
+              f'{r.get("knn5_motion_r2", nan):.2f}'] for r in rows]
+    cells.append(['**mean**', sum(r['demos'] for r in rows), '', f'{mean("speed_cv"):.2f}',
+                  f'{100 * mean("zero_share"):.1f} %', f'{mean("nn_r2"):.2f}', f'{mean("knn5_r2"):.2f}',
+                  f'{mean("knn5_motion_r2"):.2f}'])
+    return f'{title}\n\n' + table(['task', 'demos', 'pace min..max (m/s)', 'pace CV', 'zero labels inside',
+                                   '1-NN R^2', '5-NN R^2', '5-NN R^2 with the last motion'], cells)
 
 
 def main(argv=None) -> int:
@@ -126,7 +126,7 @@ def main(argv=None) -> int:
     rows = measure(eps)
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / 'label_ceiling.json').write_text(json.dumps({'bags': str(args.bags), 'tasks': rows}, indent=1) + '\n')
-    text = table(rows, f'label_ceiling --bags {args.bags} ({len(eps)} demos, each predicted from the others of its task)')
+    text = summary_table(rows, f'label_ceiling --bags {args.bags} ({len(eps)} demos, each predicted from the others of its task)')
     (args.out / 'label_ceiling.md').write_text(text)
     print(text)
     return 0

@@ -49,7 +49,7 @@ from taksie_sim_bridge.core import POSE_CONTROLS, Bridge, BridgeConfig, Mode
 from taksie_sim_bridge.impedance import ImpedanceGains
 from taksie_sim_bridge.world import CameraSpec, WristCameraSpec
 
-from .report import rate_cell, table, wilson
+from taksie_common.report import rate_cell, table, wilson
 
 CONTROL_RATE = contract.CONTROL_RATE
 SETTLE_TICKS = 48  # 0.2 s at 240 Hz, as the operator's SETTLE_START

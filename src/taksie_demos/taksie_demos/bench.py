@@ -24,6 +24,7 @@ from rclpy.parameter import Parameter
 from std_srvs.srv import SetBool, Trigger
 
 from taksie_common.bags import open_bag
+from taksie_common.report import table
 from taksie_sim_bridge.node import SimBridgeNode
 
 from .recorder import RecorderNode
@@ -85,15 +86,15 @@ def measure(seconds: float, size: int, storage: str, out_dir: Path) -> dict:
 
 
 def markdown(rows: list) -> str:
-    lines = ['| storage | camera | bag MB/s | recorder share of a core | image ms (median / p99) | other topics ms (median) |',
-             '|---|---|---|---|---|---|']
+    cells = []
     for r in rows:
         image = r['topics'].get('/camera/color/image_raw', {'ms_median': float('nan'), 'ms_p99': float('nan')})
         others = [v['ms_median'] for t, v in r['topics'].items() if t != '/camera/color/image_raw']
-        lines.append(f"| {r['storage']} | {r['camera']}x{r['camera']} | {r['bag_mb_per_s']:.2f} | "
-                     f"{100 * r['recorder_core_share']:.1f} % | {image['ms_median']:.2f} / {image['ms_p99']:.2f} | "
-                     f"{np.median(others):.3f} |")
-    return '\n'.join(lines) + '\n'
+        cells.append([r['storage'], f"{r['camera']}x{r['camera']}", f"{r['bag_mb_per_s']:.2f}",
+                      f"{100 * r['recorder_core_share']:.1f} %", f"{image['ms_median']:.2f} / {image['ms_p99']:.2f}",
+                      f'{np.median(others):.3f}'])
+    return table(['storage', 'camera', 'bag MB/s', 'recorder share of a core', 'image ms (median / p99)',
+                  'other topics ms (median)'], cells)
 
 
 def main(argv=None) -> None:

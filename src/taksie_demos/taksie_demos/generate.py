@@ -27,6 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from taksie_common import tasks
+from taksie_common.report import table
 
 from .operator import STYLES
 from .operator_node import CONTROL_RATE, episode_seed
@@ -121,20 +122,19 @@ def statistics(kept: list, discarded: list) -> str:
     lines = [f'{len(kept)} demos kept, {len(discarded)} discarded; '
              f'bag length {steps.min()}..{steps.max()} steps at {CONTROL_RATE:.0f} Hz '
              f'(mean {steps.mean():.1f}, median {np.median(steps):.0f}); '
-             f'operator speed {speeds.min():.2f}..{speeds.max():.2f}x (median {np.median(speeds):.2f})',
-             '', '| task | kept | discarded | length min | mean | max | speed min | max |',
-             '|---|---|---|---|---|---|---|---|']
+             f'operator speed {speeds.min():.2f}..{speeds.max():.2f}x (median {np.median(speeds):.2f})', '']
+    cells = []
     for name in sorted({r['task'] for r in kept + discarded}):
         k = [r for r in kept if r['task'] == name]
         d = sum(1 for r in discarded if r['task'] == name)
         if k:
             s = [r['length'] for r in k]
             v = [r['operator_speed'] for r in k]
-            lines.append(f'| {name} | {len(k)} | {d} | {min(s)} | {np.mean(s):.1f} | {max(s)} | '
-                         f'{min(v):.2f} | {max(v):.2f} |')
+            cells.append([name, len(k), d, min(s), f'{np.mean(s):.1f}', max(s), f'{min(v):.2f}', f'{max(v):.2f}'])
         else:
-            lines.append(f'| {name} | 0 | {d} | - | - | - | - | - |')
-    return '\n'.join(lines) + '\n'
+            cells.append([name, 0, d] + ['-'] * 5)
+    lines.append(table(['task', 'kept', 'discarded', 'length min', 'mean', 'max', 'speed min', 'max'], cells))
+    return '\n'.join(lines)
 
 
 def main(argv=None) -> None:

@@ -24,9 +24,9 @@ from std_msgs.msg import String
 from taksie_common import contract, messages
 from taksie_common.bags import BagWriter
 from taksie_common.contract import QosSpec, Reliability
-from taksie_ros import convert
 from taksie_demos import replay_core as core
 from taksie_demos.replay import ReplayNode
+from taksie_ros import convert
 from taksie_sim_bridge.graph import executable
 
 MS = 1_000_000

@@ -15,9 +15,9 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Bool, Float64
 
 from taksie_common import messages
-from taksie_ros import convert
 from taksie_demos.teleop import TeleopNode
 from taksie_demos.teleop_core import Teleop, TeleopConfig, TeleopError
+from taksie_ros import convert
 from taksie_sim_bridge.node import SimBridgeNode
 
 

@@ -17,8 +17,9 @@ from pathlib import Path
 import numpy as np
 
 from taksie_common import messages
-from taksie_ros import convert
+from taksie_common.report import table
 from taksie_learning.representation import EncoderConfig, build_encoder
+from taksie_ros import convert
 
 from .core import ProgressEvaluator
 
@@ -56,8 +57,8 @@ def main(argv=None) -> None:
                              args.size)
         print(f'{name}: median {rows[name]["median_ms"]:.2f} ms, p99 {rows[name]["p99_ms"]:.2f} ms',
               flush=True)
-    lines = [f'| encoder | ms per {args.size}x{args.size} frame, median | p99 |', '|---|---|---|']
-    lines += [f'| {n} | {r["median_ms"]:.2f} | {r["p99_ms"]:.2f} |' for n, r in rows.items()]
+    lines = [table(['encoder', f'ms per {args.size}x{args.size} frame, median', 'p99'],
+                   [[n, f'{r["median_ms"]:.2f}', f'{r["p99_ms"]:.2f}'] for n, r in rows.items()]).rstrip('\n')]
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / 'evaluator.json').write_text(json.dumps(rows, indent=2) + '\n')
     (args.out / 'evaluator.md').write_text('\n'.join(lines) + '\n')

@@ -17,10 +17,10 @@ from std_msgs.msg import Float32, String
 
 from taksie_common import contract as c
 from taksie_common import messages
-from taksie_ros.qos import profile
-from taksie_ros.runtime import float_param, int_param, spin, text_param
 from taksie_learning import representation
 from taksie_learning.representation import EncoderConfig
+from taksie_ros.qos import profile
+from taksie_ros.runtime import float_param, int_param, spin, text_param
 
 from .core import EvaluatorConfig, ProgressEvaluator
 

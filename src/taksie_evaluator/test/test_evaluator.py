@@ -14,10 +14,10 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Image
 from std_msgs.msg import Float32, String
 
-from taksie_ros import convert
 from taksie_evaluator.core import EvaluatorConfig, ProgressEvaluator
 from taksie_evaluator.node import EvaluatorNode
 from taksie_learning.representation import EncoderConfig, build_encoder
+from taksie_ros import convert
 
 RNG = np.random.default_rng(0)
 GOAL = RNG.integers(0, 256, (48, 48, 3), dtype=np.uint8)

@@ -26,10 +26,10 @@ from std_msgs.msg import String
 
 from taksie_common import contract as c
 from taksie_common import messages
+from taksie_learning import representation
 from taksie_ros import convert
 from taksie_ros.qos import profile
 from taksie_ros.runtime import float_param, int_param, spin, text_param
-from taksie_learning import representation
 
 from .core import SamplingConfig, SubgoalPlanner, text_encoder_for
 from .model import load_generator

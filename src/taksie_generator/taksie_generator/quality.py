@@ -26,6 +26,7 @@ import numpy as np
 import torch
 from PIL import Image, ImageDraw
 
+from taksie_common.report import mean_ci, table
 from taksie_learning import episodes, representation
 from taksie_learning.checkpoint import CheckpointError
 from taksie_learning.images import resize_frames
@@ -49,13 +50,6 @@ def cosine_distance(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 def psnr(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     mse = ((a.astype(np.float64) - b.astype(np.float64)) ** 2).reshape(len(a), -1).mean(1)
     return 10 * np.log10(255.0 ** 2 / np.maximum(mse, 1e-10))
-
-
-def mean_ci(values) -> dict:
-    """Mean and the half-width of its 95 % normal interval."""
-    v = np.asarray(values, np.float64)
-    half = 1.96 * v.std(ddof=1) / np.sqrt(len(v)) if len(v) > 1 else float('nan')
-    return {'mean': float(v.mean()), 'ci95': float(half), 'n': int(len(v))}
 
 
 def fixed_history(current: int, interval: int) -> tuple:
@@ -162,12 +156,10 @@ def main(argv=None) -> int:
               'methods': rows, 'latency': latency, 'left_right': lr}
     (args.out / 'quality.json').write_text(json.dumps(result, indent=1) + '\n')
     lines = [f'Held-out demos: {len(held_out)}, keyframe pairs: {len(pairs)}, {args.steps} DDIM steps.', '',
-             '| subgoal | M cosine distance to truth (lower is better) | PSNR to truth (dB) |',
-             '|---|---|---|']
-    for name, r in rows.items():
-        d, q = r['m_distance'], r['psnr_db']
-        lines.append(f'| {name} | {d["mean"]:.3f} ± {d["ci95"]:.3f} | {q["mean"]:.2f} ± {q["ci95"]:.2f} |')
-    lines += ['', f'One subgoal at the defaults: median {latency["median_s"]:.2f} s, max {latency["max_s"]:.2f} s '
+             table(['subgoal', 'M cosine distance to truth (lower is better)', 'PSNR to truth (dB)'],
+                   [[name, f'{r["m_distance"]["mean"]:.3f} ± {r["m_distance"]["ci95"]:.3f}',
+                     f'{r["psnr_db"]["mean"]:.2f} ± {r["psnr_db"]["ci95"]:.2f}'] for name, r in rows.items()])]
+    lines += [f'One subgoal at the defaults: median {latency["median_s"]:.2f} s, max {latency["max_s"]:.2f} s '
               f'({latency["runs"]} runs, {latency["threads"]} threads).', '',
               f'Left vs right from the same frame ({lr["pairs"]} frame/command pairs): M distance '
               f'{lr["left_vs_right"]["mean"]:.3f} ± {lr["left_vs_right"]["ci95"]:.3f}; same command, '

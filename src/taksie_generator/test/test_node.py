@@ -14,13 +14,13 @@ from sensor_msgs.msg import Image
 from std_msgs.msg import String
 
 from taksie_common import messages
-from taksie_ros import convert
 from taksie_generator.core import SamplingConfig, SubgoalPlanner
 from taksie_generator.model import GeneratorConfig, SubgoalGenerator, save_generator
 from taksie_generator.node import GeneratorNode
 from taksie_generator.sampling import Interrupted
-from taksie_learning.text import MiniLMText
 from taksie_learning.representation import EncoderConfig, build_encoder, save_encoder
+from taksie_learning.text import MiniLMText
+from taksie_ros import convert
 
 from conftest import TINY
 

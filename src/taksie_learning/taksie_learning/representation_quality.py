@@ -18,19 +18,20 @@ from pathlib import Path
 
 import torch
 
+from taksie_common.report import table
+
 from . import episodes, quality, representation, subgoals
 from .checkpoint import CheckpointError
 from .select_subgoals import PAPER
 
 
 def markdown(rows: dict, held: int, st) -> str:
-    lines = [f'| encoder | progress score on {held} held-out demos (mean +- std) |', '|---|---|']
-    lines += [f'| {name} | {s.mean:.3f} +- {s.std:.3f} |' for name, s in rows.items()]
-    lines += ['', '| subgoals (released rule, trained encoder) | per demo | mean interval (steps) |',
-              '|---|---|---|',
-              f'| this project, {st.demos} demos | {st.mean_subgoals:.2f} | {st.mean_interval:.1f} |']
-    lines += [f'| paper, {where} | {n} | {gap} |' for where, (n, gap) in PAPER.items()]
-    return '\n'.join(lines) + '\n'
+    scores = table(['encoder', f'progress score on {held} held-out demos (mean +- std)'],
+                   [[name, f'{s.mean:.3f} +- {s.std:.3f}'] for name, s in rows.items()])
+    keyframes = table(['subgoals (released rule, trained encoder)', 'per demo', 'mean interval (steps)'],
+                      [[f'this project, {st.demos} demos', f'{st.mean_subgoals:.2f}', f'{st.mean_interval:.1f}']]
+                      + [[f'paper, {where}', n, gap] for where, (n, gap) in PAPER.items()])
+    return scores + '\n' + keyframes
 
 
 def main(argv=None) -> int:

@@ -10,8 +10,8 @@ from sensor_msgs.msg import CompressedImage
 from std_msgs.msg import Float64, String
 
 from taksie_common.bags import BagWriter
-from taksie_ros import convert
 from taksie_learning.episodes import EpisodeTopics
+from taksie_ros import convert
 
 from taksie_common.testing import own_domain
 

@@ -29,6 +29,7 @@ from std_msgs.msg import Bool, String
 
 from taksie_common import contract as c
 from taksie_common import fr3
+from taksie_common.report import table
 from taksie_ros import convert
 from taksie_ros.qos import profile
 from taksie_sim_bridge.graph import start, stop
@@ -166,12 +167,12 @@ def main(argv=None) -> int:
     (args.out / 'policy.json').write_text(json.dumps(result, indent=1) + '\n')
     lines = [f'Step latency ({latency["frame_px"]} px frames, {latency["steps"]} steps): median '
              f'{latency["median_ms"]:.1f} ms, p99 {latency["p99_ms"]:.1f} ms, max {latency["max_ms"]:.1f} ms.', '',
-             '| 15 Hz stream | commands | mean period (ms) | std (ms) | |dev| p50 (ms) | |dev| p99 (ms) | max (ms) |',
-             '|---|---|---|---|---|---|---|']
-    for name, p in phases.items():
-        extra = f' ({p["subgoals"]} subgoals made)' if 'subgoals' in p else ''
-        lines.append(f'| {name}{extra} | {p["commands"]} | {p["period_ms_mean"]:.1f} | {p["period_ms_std"]:.1f} | '
-                     f'{p["deviation_ms_p50"]:.1f} | {p["deviation_ms_p99"]:.1f} | {p["deviation_ms_max"]:.1f} |')
+             table(['15 Hz stream', 'commands', 'mean period (ms)', 'std (ms)', '|dev| p50 (ms)', '|dev| p99 (ms)',
+                    'max (ms)'],
+                   [[name + (f' ({p["subgoals"]} subgoals made)' if 'subgoals' in p else ''), p['commands']]
+                    + [f'{p[k]:.1f}' for k in ('period_ms_mean', 'period_ms_std', 'deviation_ms_p50',
+                                               'deviation_ms_p99', 'deviation_ms_max')]
+                    for name, p in phases.items()]).rstrip('\n')]
     (args.out / 'policy.md').write_text('\n'.join(lines) + '\n')
     print('\n'.join(lines))
     return 0

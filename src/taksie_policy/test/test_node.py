@@ -15,9 +15,9 @@ from sensor_msgs.msg import Image, JointState
 from std_msgs.msg import Bool, Float64
 
 from taksie_common import messages
-from taksie_ros import convert
 from taksie_policy.model import PolicyConfig, build_policy, save_policy
 from taksie_policy.node import PolicyNode
+from taksie_ros import convert
 
 from conftest import TINY
 

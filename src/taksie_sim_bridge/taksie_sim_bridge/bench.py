@@ -26,6 +26,7 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 
 from taksie_common.contract import CONTROL_RATE
+from taksie_common.report import table
 
 from . import scripted
 from .core import Bridge, BridgeConfig
@@ -94,16 +95,15 @@ def bench_node(size: int, wrist_size: int, seconds: float) -> dict:
 
 
 def markdown(rows: list) -> str:
-    lines = ['| image | wrist | loop | control steps/s | x real time (15 Hz) | render (ms, median) '
-             '| wrist render (ms, median) |', '|---|---|---|---|---|---|---|']
+    cells = []
     for r in rows:
         render, wrist = (f'{r[k]:.1f}' if k in r else '-'
                          for k in ('render_ms_median', 'wrist_render_ms_median'))
         wrist_size = f"{r['wrist_size']}x{r['wrist_size']}" if r['wrist_size'] else 'off'
-        lines.append(f"| {r['size']}x{r['size']} | {wrist_size} | {r['loop']} | "
-                     f"{r['control_steps_per_s']:.1f} | {r['real_time_factor']:.2f} | {render} | "
-                     f"{wrist} |")
-    return '\n'.join(lines) + '\n'
+        cells.append([f"{r['size']}x{r['size']}", wrist_size, r['loop'], f"{r['control_steps_per_s']:.1f}",
+                      f"{r['real_time_factor']:.2f}", render, wrist])
+    return table(['image', 'wrist', 'loop', 'control steps/s', 'x real time (15 Hz)', 'render (ms, median)',
+                  'wrist render (ms, median)'], cells)
 
 
 def main(argv=None) -> None:

@@ -21,6 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
+from taksie_common.report import table
+
 from .core import POSE_CONTROLS, Bridge, BridgeConfig, Mode
 
 TOUCH_N = 2.0  # N: the lowering stops at the first contact above this
@@ -69,13 +71,10 @@ def press(depths_mm: list, seed: int = 0, pose_control: str = 'impedance') -> di
 
 
 def markdown(results: list) -> str:
-    lines = ['| pose control | target below contact (mm) | force, last 0.25 s (N) | peak (N) | '
-             'TCP below contact (mm) | reflex |', '|---|---|---|---|---|---|']
-    for result in results:
-        for r in result['rows']:
-            lines.append(f"| {result['pose_control']} | {r['depth_mm']:g} | {r['force_mean_n']:.1f} | "
-                         f"{r['force_max_n']:.1f} | {r['tcp_below_contact_mm']:.1f} | {r['reflex'] or ''} |")
-    return '\n'.join(lines) + '\n'
+    return table(['pose control', 'target below contact (mm)', 'force, last 0.25 s (N)', 'peak (N)',
+                  'TCP below contact (mm)', 'reflex'],
+                 [[result['pose_control'], f"{r['depth_mm']:g}", f"{r['force_mean_n']:.1f}", f"{r['force_max_n']:.1f}",
+                   f"{r['tcp_below_contact_mm']:.1f}", r['reflex'] or ''] for result in results for r in result['rows']])
 
 
 def main(argv=None) -> int:

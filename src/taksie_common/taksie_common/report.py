@@ -1,4 +1,5 @@
-"""Report helpers the evaluations share, ROS-free: rate intervals and markdown tables."""
+"""Report helpers every benchmark and evaluation shares, ROS-free: 95 % intervals (Wilson for
+rates, normal for means) and markdown tables."""
 from __future__ import annotations
 
 import numpy as np
@@ -27,3 +28,10 @@ def table(headers: list, rows: list) -> str:
     lines = ['| ' + ' | '.join(headers) + ' |', '|' + '---|' * len(headers)]
     lines += ['| ' + ' | '.join(str(c) for c in row) + ' |' for row in rows]
     return '\n'.join(lines) + '\n'
+
+
+def mean_ci(values) -> dict:
+    """Mean and the half-width of its 95 % normal interval."""
+    v = np.asarray(values, np.float64)
+    half = Z95 * v.std(ddof=1) / np.sqrt(len(v)) if len(v) > 1 else float('nan')
+    return {'mean': float(v.mean()), 'ci95': float(half), 'n': int(len(v))}

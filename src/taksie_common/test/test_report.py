@@ -1,7 +1,9 @@
 """The shared report helpers: Wilson intervals and markdown tables."""
+import math
+
 import pytest
 
-from taksie_bringup.report import rate_cell, table, wilson
+from taksie_common.report import mean_ci, rate_cell, table, wilson
 
 
 def test_wilson_interval():
@@ -14,3 +16,10 @@ def test_rate_cell_and_table():
     assert rate_cell(8, 10) == '8 / 10 (80.0 %, 49.0-94.3 %)'
     text = table(['a', 'b'], [[1, 'x'], [2, 'y']])
     assert text.splitlines() == ['| a | b |', '|---|---|', '| 1 | x |', '| 2 | y |']
+
+
+def test_mean_interval():
+    ci = mean_ci([1.0, 2.0, 3.0, 4.0])
+    assert ci['mean'] == 2.5 and ci['n'] == 4
+    assert ci['ci95'] == pytest.approx(1.96 * 1.2910 / 2, abs=1e-3)
+    assert math.isnan(mean_ci([1.0])['ci95'])
