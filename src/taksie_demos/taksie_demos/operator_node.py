@@ -52,7 +52,7 @@ class StepClock:
     was noticed (``now + 1/15``) let float rounding and that quantisation stretch some intervals
     to 83-100 ms, so the teleop node found the device stream older than its timeout and sent a
     zero twist: the arm stuttered in 6-26 % of the teleop ticks of every demonstration recorded
-    before 16 December 2026. Steps fall on ``start + k / rate``; one noticed late is not made up
+    before this schedule (`bags/train` and `bags/eval` of 15 December 2026 included). Steps fall on ``start + k / rate``; one noticed late is not made up
     twice (the grid moves past ``now``)."""
 
     TOLERANCE = 1e-6  # s: a clock reading this close to a step is at it (float rounding)

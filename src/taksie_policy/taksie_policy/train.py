@@ -65,7 +65,7 @@ class TrainConfig:
     checkpoint_every: int = 500
     seed: int = 0
     # 'cosine': linear warm-up over `warmup` steps, then a cosine decay to 0 at `steps` (Diffusion
-    # Policy's and lerobot's recipe); 'constant': lr throughout (the runs before 16 December 2026)
+    # Policy's and lerobot's recipe); 'constant': lr throughout (every run before the committed policy of round four)
     schedule: str = 'cosine'
     warmup: int = 500
 
