@@ -6,7 +6,6 @@ import time
 from pathlib import Path
 
 import numpy as np
-import pytest
 import rclpy
 from ament_index_python.packages import get_package_share_directory
 from PIL import Image

@@ -5,8 +5,10 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from taksie_bringup.evaluate import (METHODS, Chain, chain_seeds, demo_goals, method_graph, parse_shard,
-                                     plot_chains, report, row_key)
+from taksie_bringup.evaluate import parse_shard, row_key
+from taksie_bringup.evaluation_report import plot_chains, report
+from taksie_bringup.experimenter import Chain, chain_seeds, demo_goals
+from taksie_bringup.methods import METHODS, method_graph
 
 
 def test_every_method_builds_its_graph():

@@ -12,24 +12,21 @@ recorder running (`generate` runs all of them for you).
 
 import json
 import sys
-import time
 import zlib
 
 import numpy as np
 import rclpy
-from geometry_msgs.msg import PoseStamped, TwistStamped
+from geometry_msgs.msg import TwistStamped
 from rclpy.executors import SingleThreadedExecutor
-from rclpy.node import Node
-from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool, Float64, String
 from std_srvs.srv import SetBool, Trigger
 
 from taksie_common import contract as c
-from taksie_common import messages, tasks
+from taksie_common import tasks
 from taksie_common.contract import CONTROL_RATE
-from taksie_common.scene_state import SceneState
 from taksie_ros import convert
 from taksie_ros.qos import profile
+from taksie_sim_bridge.client import Driver, SimClient
 
 from .operator import PRELUDE_TASKS, STYLES, Operator, Style, arrange
 from .teleop import TELEOP_ENABLE, TELEOP_GRIPPER, TELEOP_TWIST
@@ -72,75 +69,19 @@ class StepClock:
         return now
 
 
-class DemoClient(Node):
-    """The operator's ROS end: what it publishes, what it reads. Passive: `run_episode` drives it."""
+class DemoClient(SimClient):
+    """The operator's ROS end: the sim's client side plus the teleop device and the recorder it
+    drives. Passive: `run_episode` drives it."""
 
     def __init__(self, **kwargs):
         super().__init__('operator', **kwargs)
-        self.scene = None
-        self.success = None
-        self.tcp = None
-        self.gripper_width = None
-        self.create_subscription(String, c.SIM_SCENE_STATE.topic, self._on_scene, profile(c.SIM_SCENE_STATE))
-        self.create_subscription(String, c.SIM_TASK_SUCCESS.topic, self._on_success, profile(c.SIM_TASK_SUCCESS))
-        self.create_subscription(PoseStamped, c.CURRENT_POSE.topic, self._on_pose, profile(c.CURRENT_POSE))
-        self.create_subscription(JointState, c.GRIPPER_JOINT_STATES.topic, self._on_gripper,
-                                 profile(c.GRIPPER_JOINT_STATES))
         self.pub_twist = self.create_publisher(TwistStamped, TELEOP_TWIST, 10)
         self.pub_enable = self.create_publisher(Bool, TELEOP_ENABLE, 10)
         self.pub_gripper = self.create_publisher(Float64, TELEOP_GRIPPER, 10)
-        self.pub_reset = self.create_publisher(String, c.SIM_RESET.topic, profile(c.SIM_RESET))
-        self.pub_task = self.create_publisher(String, c.SIM_TASK.topic, profile(c.SIM_TASK))
         self.pub_instruction = self.create_publisher(String, c.INSTRUCTION.topic, profile(c.INSTRUCTION))
         self.pub_metadata = self.create_publisher(String, c.EPISODE_METADATA.topic, profile(c.EPISODE_METADATA))
         self.start_recording = self.create_client(Trigger, '/recorder/start')
         self.stop_recording = self.create_client(SetBool, '/recorder/stop')
-
-    def _on_scene(self, msg):
-        self.scene = json.loads(msg.data)
-
-    def _on_success(self, msg):
-        self.success = json.loads(msg.data)
-
-    def _on_pose(self, msg):
-        self.tcp = messages.pose_to_arrays(msg)
-
-    def _on_gripper(self, msg):
-        self.gripper_width = float(sum(msg.position))
-
-    def now(self) -> float:
-        return self.get_clock().now().nanoseconds * 1e-9
-
-
-class Driver:
-    """Spins an executor until conditions hold (wall-clock timeouts)."""
-
-    def __init__(self, executor, client: DemoClient):
-        self.executor, self.client = executor, client
-
-    def until(self, condition, what: str, timeout: float = 30.0) -> None:
-        end = time.monotonic() + timeout
-        while not condition():
-            if time.monotonic() > end:
-                raise TimeoutError(f'timed out after {timeout} s waiting for {what}')
-            self.executor.spin_once(timeout_sec=0.01)
-
-    def call(self, cli, request, what: str):
-        self.until(cli.service_is_ready, f'the {what} service')
-        future = cli.call_async(request)
-        self.until(future.done, f'the {what} response')
-        return future.result()
-
-    def reset(self, request: dict) -> SceneState:
-        cl = self.client
-        rid = f'{request.get("seed", "state")}-{time.monotonic_ns()}'
-        cl.pub_reset.publish(String(data=json.dumps(dict(request, id=rid))))
-        self.until(lambda: cl.scene is not None and cl.scene.get('request_id') == rid, 'the reset')
-        return SceneState.from_dict(cl.scene)
-
-    def sim_sleep(self, seconds: float) -> None:
-        end = self.client.now() + seconds
-        self.until(lambda: self.client.now() >= end, f'{seconds} s of sim time')
 
 
 def run_prelude(driver: Driver, operator: Operator, send) -> bool:

@@ -16,8 +16,8 @@ from taksie_common import geometry
 from taksie_common.tasks import TASKS
 from taksie_demos import skills
 from taksie_demos.operator import (CONTROL_RATE, MAX_SPEED, MAX_TURN, PRELUDE_TASKS, Command,
-from taksie_demos.operator_node import StepClock
                                    Operator, Style, arrange)
+from taksie_demos.operator_node import StepClock
 from taksie_sim_bridge.core import Bridge, Mode
 
 TICKS = 16  # physics ticks per control step (240 Hz / 15 Hz)

@@ -34,7 +34,7 @@ from taksie_ros import convert
 from taksie_ros.qos import profile
 from taksie_ros.runtime import float_param, int_param, spin, text_param
 
-from .core import EXECUTION, EXECUTIONS, GRIPPER_SAMPLES, NOISE, NOISES, PolicyRunner, PolicyStep, SafetyConfig, UnsafeAction
+from .core import EXECUTION, EXECUTIONS, GRIPPER_SAMPLES, NOISE, PolicyRunner, PolicyStep, SafetyConfig, UnsafeAction
 from .model import load_policy
 
 _SAFE = SafetyConfig()

@@ -1,0 +1,55 @@
+"""The methods `evaluate` compares (TaKSIE, its baselines and ablations) and the node graph each runs."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from .runner import NodeSpec, apply_overrides
+
+CHAIN_LENGTH = 5
+CHAIN_GOALS = ('generated', 'language')  # chains need no demo: its scene is random
+
+
+@dataclass(frozen=True)
+class Method:
+    name: str
+    description: str
+    goals: str  # 'generated', 'keyframes' (demo), 'final' (demo), 'language'
+    generator: dict | None = None  # generator node parameters; None: no generator
+    evaluator: dict | None = None  # evaluator node parameters; None: no evaluator
+    policy: dict = field(default_factory=dict)
+
+
+FIXED = {'delta': 1.0, 'lambda': 20}  # never "reached": a new subgoal every 20 steps (SuSIE)
+# The paper's lambda = 20 fits its 16-step keyframe intervals; the released rule gives ours a median
+# interval of 56 steps (p75 94) on these demos, so a subgoal may be held 60 steps before a new one.
+PROGRESS = {'lambda': 60}
+METHODS = {m.name: m for m in (
+    Method('taksie', 'TaKSIE: progress keyframes, evaluator, progress encoder, negative prompts',
+           'generated', {}, PROGRESS),
+    Method('fixed20', 'SuSIE-style: fixed-interval generator, a subgoal every 20 steps', 'generated',
+           {'checkpoint': 'checkpoints/generator_fixed20'}, FIXED),
+    Method('gt_subgoals', "ground-truth subgoals: the demo's keyframes, advanced by the evaluator",
+           'keyframes', None, PROGRESS),
+    Method('gt_final', "ground-truth final goal only: the demo's last frame", 'final'),
+    Method('lcbc', 'language-conditioned policy (D-LCBC), no subgoals', 'language',
+           policy={'checkpoint': 'checkpoints/policy_lcbc'}),
+    Method('no_evaluator', 'TaKSIE without the progress evaluator: a new subgoal every 20 steps',
+           'generated', {}, FIXED),
+    Method('no_progress', 'TaKSIE without the progress encoder (empty history)', 'generated',
+           {'progress': False}, PROGRESS),
+    Method('no_negative', 'TaKSIE without negative prompts', 'generated', {'negative_prompts': False},
+           PROGRESS),
+)}
+
+
+def method_graph(method: Method, camera: int, real_time_factor: float, overrides: dict | None = None) -> list[NodeSpec]:
+    sim = {'use_sim_time': True}
+    nodes = [NodeSpec('sim_bridge', 'taksie_sim_bridge', 'node',
+                      {'camera_width': camera, 'camera_height': camera, 'real_time_factor': real_time_factor})]
+    if method.generator is not None:
+        nodes.append(NodeSpec('generator', 'taksie_generator', 'node', {**sim, **method.generator}))
+    if method.evaluator is not None:
+        nodes.append(NodeSpec('evaluator', 'taksie_evaluator', 'node', {**sim, **method.evaluator}))
+    nodes.append(NodeSpec('policy', 'taksie_policy', 'node', {**sim, **method.policy}))
+    apply_overrides(nodes, overrides or {}, strict=False)  # a method may lack the node named
+    return nodes
