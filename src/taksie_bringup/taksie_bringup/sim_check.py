@@ -37,7 +37,7 @@ import numpy as np
 import torch
 
 from taksie_common import contract, tasks
-from taksie_demos.operator import PRELUDE_TASKS, Operator, Style, arrange
+from taksie_demos.operator import Operator, Style, arrange
 from taksie_evaluator.core import EvaluatorConfig, ProgressEvaluator
 from taksie_generator.core import SamplingConfig, SubgoalPlanner, text_encoder_for
 from taksie_generator.model import load_generator
@@ -101,7 +101,7 @@ def start(bridge: Bridge, task: str, seed: int, ticks: int) -> bool:
     bridge.reset(state=scene)
     for _ in range(SETTLE_TICKS):
         bridge.step()
-    if task in PRELUDE_TASKS and not run_prelude(bridge, Operator(task, scene, rng, style), ticks):
+    if tasks.get(task).starts_holding and not run_prelude(bridge, Operator(task, scene, rng, style), ticks):
         return False
     pos, quat = bridge.tcp_pose()
     bridge.command_pose(pos, quat, 'base')  # the demonstration starts from rest

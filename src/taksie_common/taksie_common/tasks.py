@@ -39,6 +39,11 @@ class Task:
     success: Detector
     precondition: Precondition
     measure: Progress | None = None  # the detector's quantity toward its threshold; None: success only
+    # The task starts with a block in the hand (its precondition); every harness sets it up by
+    # grasping the block before the task starts, as the demonstrator did before recording.
+    starts_holding: bool = False
+    # Done with the fingers closed: pressing, switching, pushing (the demonstrator closes them first).
+    closed_hand: bool = False
 
     def progress(self, start: SceneState, now: SceneState) -> float:
         """How far the scene moved from ``start`` toward success, in [0, 1] (1 on success)."""
@@ -248,7 +253,7 @@ def _build() -> dict:
              _joint_progress('drawer', DRAWER_MOVE)),
         Task('close_drawer', 'drawer', 'close the drawer', 'open_drawer',
              _joint_moved('drawer', -DRAWER_MOVE), _room('drawer', -DRAWER_MOVE, DRAWER_RANGE),
-             _joint_progress('drawer', -DRAWER_MOVE)),
+             _joint_progress('drawer', -DRAWER_MOVE), closed_hand=True),
         Task('move_slider_left', 'slider', 'move the sliding door to the left', 'move_slider_right',
              _joint_moved('slider', SLIDER_MOVE), _room('slider', SLIDER_MOVE, SLIDER_RANGE),
              _joint_progress('slider', SLIDER_MOVE)),
@@ -256,20 +261,22 @@ def _build() -> dict:
              _joint_moved('slider', -SLIDER_MOVE), _room('slider', -SLIDER_MOVE, SLIDER_RANGE),
              _joint_progress('slider', -SLIDER_MOVE)),
         Task('turn_on_led', 'led', 'press the button to turn on the led', 'turn_off_led',
-             _toggled('led', 1), _state_is('led', 0)),
+             _toggled('led', 1), _state_is('led', 0), closed_hand=True),
         Task('turn_off_led', 'led', 'press the button to turn off the led', 'turn_on_led',
-             _toggled('led', 0), _state_is('led', 1)),
+             _toggled('led', 0), _state_is('led', 1), closed_hand=True),
         Task('turn_on_lightbulb', 'lightbulb', 'move the switch to turn on the light bulb',
-             'turn_off_lightbulb', _toggled('lightbulb', 1), _state_is('lightbulb', 0), _switch_progress(1)),
+             'turn_off_lightbulb', _toggled('lightbulb', 1), _state_is('lightbulb', 0), _switch_progress(1),
+             closed_hand=True),
         Task('turn_off_lightbulb', 'lightbulb', 'move the switch to turn off the light bulb',
-             'turn_on_lightbulb', _toggled('lightbulb', 0), _state_is('lightbulb', 1), _switch_progress(0)),
+             'turn_on_lightbulb', _toggled('lightbulb', 0), _state_is('lightbulb', 1), _switch_progress(0),
+             closed_hand=True),
         Task('place_in_slider', 'place', 'put the grasped block into the sliding cabinet', None,
-             _placed('slider'), _any_held),
+             _placed('slider'), _any_held, starts_holding=True),
         Task('place_in_drawer', 'place', 'put the grasped block into the drawer', None,
-             _placed('drawer'), lambda s: _any_held(s) and _drawer_open(s)),
+             _placed('drawer'), lambda s: _any_held(s) and _drawer_open(s), starts_holding=True),
         Task('push_into_drawer', 'push_into_drawer', 'push the block into the drawer', None,
              _pushed_into_drawer,
-             lambda s: _drawer_open(s) and any(_free_on(b, 'table')(s) for b in BLOCKS)),
+             lambda s: _drawer_open(s) and any(_free_on(b, 'table')(s) for b in BLOCKS), closed_hand=True),
         Task('stack_block', 'stack', 'stack the blocks on top of each other', 'unstack_block',
              _stacked, lambda s: not _stacked_pairs(s)),
         Task('unstack_block', 'stack', 'take the top block off the stack', 'stack_block',
@@ -284,7 +291,7 @@ def _build() -> dict:
             tasks.append(Task(f'push_{block}_block_{side}', 'push',
                               f'push the {block} block to the {side}',
                               f'push_{block}_block_{other}', _pushed(block, sign),
-                              _free_on(block, 'table'), _push_progress(block, sign)))
+                              _free_on(block, 'table'), _push_progress(block, sign), closed_hand=True))
         for surface, where in (('table', 'table'), ('slider', 'sliding cabinet'),
                                ('drawer', 'drawer')):
             tasks.append(Task(f'lift_{block}_block_{surface}', 'lift',

@@ -72,9 +72,10 @@ def run_worker(jobs: list, out: Path, storage: str, size: int, style: str, dart:
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.parameter import Parameter
 
+    from taksie_sim_bridge.client import Driver
     from taksie_sim_bridge.node import SimBridgeNode
 
-    from .operator_node import DemoClient, Driver, run_episode
+    from .operator_node import DemoClient, run_episode
     from .recorder import RecorderNode
     from .teleop import TeleopNode
 

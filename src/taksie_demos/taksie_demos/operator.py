@@ -40,7 +40,6 @@ MAX_TURN = 0.95  # rad/s (the arm's cap is 1)
 MAX_STEPS = 450  # control steps after which the operator gives up (30 s)
 STALL_TIME = 0.4  # s without progress near a target in contact: it is as far as it goes
 MAX_PAUSES = 3
-PRELUDE_TASKS = ('place_in_slider', 'place_in_drawer')  # start with a block in the hand
 PLAN_SEED = 0  # the plan's draws without plan variety (`arrange` checks feasibility with it, too)
 # 'human': the variety above; 'steady': the same scene and plan at pace 1, no modulation, pauses,
 # tremor or detours (a clean demonstrator, as scripted data sets are); 'scripted': steady, and the
@@ -136,7 +135,7 @@ def arrange(task: str, state: SceneState, rng) -> SceneState | None:
         return None
     if task == 'place_in_drawer':
         ok = out.drawer >= tasks.DRAWER_MOVE
-    elif task in PRELUDE_TASKS:
+    elif tasks.get(task).starts_holding:
         ok = True
     else:
         ok = task_def.precondition(out)

@@ -28,7 +28,7 @@ from taksie_ros import convert
 from taksie_ros.qos import profile
 from taksie_sim_bridge.client import Driver, SimClient
 
-from .operator import PRELUDE_TASKS, STYLES, Operator, Style, arrange
+from .operator import STYLES, Operator, Style, arrange
 from .teleop import TELEOP_ENABLE, TELEOP_GRIPPER, TELEOP_TWIST
 
 SETTLE = 0.5  # s of sim time after the operator lets go, before success is read
@@ -117,7 +117,7 @@ def start_scene(driver: Driver, task: str, seed: int, rng: np.random.Generator |
         return None
     driver.reset({'state': start.to_dict()})
     driver.sim_sleep(SETTLE_START)  # blocks are set down 2 mm high; stacks need their contacts
-    if setup is not None and style is not None and task in PRELUDE_TASKS:
+    if setup is not None and style is not None and tasks.get(task).starts_holding:
         if not run_prelude(driver, Operator(task, start, rng, style), setup):
             return None
     return start

@@ -30,9 +30,9 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from taksie_common import fr3, geometry
+from taksie_common import fr3, geometry, tasks
 from taksie_common.scene_state import BLOCKS, SWITCH_ON, BlockState, SceneState
-from taksie_common.tasks import STACK_DZ
+from taksie_common.tasks import DRAWER_MOVE, STACK_DZ
 from taksie_sim_bridge import assets
 
 TOP_DOWN = np.array([1.0, 0.0, 0.0, 0.0])  # TCP z down, fingers closing along base y
@@ -366,7 +366,7 @@ def _slide_and_let_go(rng, target: np.ndarray, yaw: float, label: str, back: np.
 def pull_drawer(rng, state: SceneState) -> list:
     """Grip the drawer knob from above and pull the drawer out toward the robot."""
     d0 = state.drawer
-    d1 = min(DRAWER_REACH, d0 + _u(rng, 0.135, 0.17))
+    d1 = min(DRAWER_REACH, d0 + DRAWER_MOVE + _u(rng, 0.015, 0.05))  # past the detector's 12 cm
     wps, p, yaw = _grip_knob(rng, state)
     pulled = p + _v(d0 - d1, _u(rng, -0.004, 0.004), 0.0)
     # Out there the hand cannot rise far (see DRAWER_REACH): it lets go and backs off a little.
@@ -882,10 +882,6 @@ def _pushable(state: SceneState, sign: int):
     return accept
 
 
-CLOSED_HAND_TASKS = ('close_drawer', 'turn_on_led', 'turn_off_led', 'turn_on_lightbulb',
-                     'turn_off_lightbulb')  # and the pushes: done with the gripper closed
-
-
 def arrange_scene(task: str, state: SceneState, rng) -> SceneState:
     """A start scene for `task` made from `state` (raises Infeasible)."""
     state = replace(state, blocks={n: BlockState(b.pos.copy(), b.quat.copy(), b.contacts)
@@ -1002,7 +998,7 @@ def arrange_scene(task: str, state: SceneState, rng) -> SceneState:
             sc.put(name, 'table', clearance=0.12, accept=sc.graspable())
         focus = sc.blocks[name].pos.copy()
     out = sc.scene()
-    pushes = task in CLOSED_HAND_TASKS or task.startswith('push_')
+    pushes = tasks.get(task).closed_hand
     gripper = (CLOSED if pushes and rng.random() < 0.5  # as a push before left it
                else OPEN if rng.random() < 0.8 else _u(rng, 0.03, OPEN))
     out = replace(out, arm=start_arm(rng, focus, out, gripper), gripper=gripper)

@@ -15,7 +15,7 @@ import pytest
 from taksie_common import geometry
 from taksie_common.tasks import TASKS
 from taksie_demos import skills
-from taksie_demos.operator import (CONTROL_RATE, MAX_SPEED, MAX_TURN, PRELUDE_TASKS, Command,
+from taksie_demos.operator import (CONTROL_RATE, MAX_SPEED, MAX_TURN, Command,
                                    Operator, Style, arrange)
 from taksie_demos.operator_node import StepClock
 from taksie_sim_bridge.core import Bridge, Mode
@@ -109,7 +109,7 @@ def test_arranged_scenes_meet_the_precondition_in_physics(bridge):
         settled = bridge.scene_state()
         if task == 'place_in_drawer':  # the block gets into the hand in the prelude
             assert settled.drawer >= 0.12
-        elif task not in PRELUDE_TASKS:
+        elif not TASKS[task].starts_holding:
             assert TASKS[task].precondition(settled), task
         for name, b in settled.blocks.items():
             assert np.linalg.norm(b.pos - start.blocks[name].pos) < 0.01, (task, name)
@@ -212,11 +212,12 @@ def test_pauses_and_letting_go_of_the_dead_man(bridge):
 
 
 def test_only_the_place_tasks_have_a_prelude(bridge):
+    assert {t for t in TASKS if TASKS[t].starts_holding} == {'place_in_slider', 'place_in_drawer'}
     for task in sorted(TASKS):
         rng = np.random.default_rng(11)
         start = arrange(task, bridge.reset(seed=11), rng)
         op = Operator(task, start, rng, Style.sample(rng))
-        assert op.phase == ('prelude' if task in PRELUDE_TASKS else 'demo'), task
+        assert op.phase == ('prelude' if TASKS[task].starts_holding else 'demo'), task
         assert isinstance(op.update(skills.start_tcp(start), skills.tcp_quat(0.0), 0.08, 0.0),
                           Command)
 
