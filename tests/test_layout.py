@@ -28,12 +28,12 @@ def test_each_package_is_a_python_package_and_declares_what_it_imports(name):
 # Everything else (cores, models, trainings, the sim, bag I/O) imports without rclpy.
 ROS_MODULES = {
     'taksie_ros': {'*'},
-    'taksie_sim_bridge': {'node', 'bench', 'open_drawer'},
+    'taksie_sim_bridge': {'node', 'bench', 'open_drawer', 'client'},
     'taksie_policy': {'node', 'bench'},
     'taksie_evaluator': {'node', 'bench'},
     'taksie_generator': {'node'},
     'taksie_demos': {'teleop', 'recorder', 'replay', 'operator_node', 'generate', 'bench'},
-    'taksie_bringup': {'evaluate', 'say'},
+    'taksie_bringup': {'evaluate', 'experimenter', 'say'},
 }
 BLOCKER = r'''
 import importlib, re, sys
@@ -60,9 +60,13 @@ def test_the_ros_free_modules_import_without_ros():
         skip = ROS_MODULES.get(pkg, set())
         if '*' in skip:
             continue
-        names += [f'{pkg}.{f.stem}' for f in sorted((SRC / pkg / pkg).glob('*.py'))
-                  if f.stem != '__init__' and f.stem not in skip]
-    assert 'taksie_learning.episodes' in names and 'taksie_common.bags' in names
+        for f in sorted((SRC / pkg / pkg).rglob('*.py')):
+            parts = f.relative_to(SRC / pkg).with_suffix('').parts
+            if parts[-1] == '__init__':
+                parts = parts[:-1]
+            if len(parts) > 1 and parts[1] not in skip:
+                names.append('.'.join(parts))
+    assert {'taksie_learning.episodes', 'taksie_common.bags', 'taksie_demos.skills.desk'} <= set(names)
     run = subprocess.run([sys.executable, '-c', BLOCKER, *names], capture_output=True, text=True, timeout=300)
     assert run.returncode == 0, run.stdout + run.stderr[-2000:]
 
