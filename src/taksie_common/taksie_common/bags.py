@@ -30,7 +30,6 @@ import os
 import sqlite3
 import struct
 import time
-import zlib
 from collections.abc import Iterable, Iterator
 from contextlib import suppress
 from dataclasses import dataclass
@@ -540,8 +539,13 @@ def _mcap_complete(file: Path) -> bool:
 
 def _mcap_scan(file: Path) -> Iterator[tuple[str, object]]:
     """Records of an MCAP file whose summary and footer are missing: ('schema', (id, name, enc,
-    data)), ('channel', (id, schema_id, topic, encoding, metadata)), ('message', (channel_id,
-    log_time, data)), up to the first truncated or damaged record; complete chunks only."""
+    data)), ('channel', (id, schema_id, topic, encoding, metadata dict)), ('message', (channel_id,
+    log_time, data)), up to the first truncated or damaged record; complete chunks only (the
+    `mcap` package's stream reader yields a chunk's records once the whole chunk has been read and
+    its CRC checked)."""
+    from mcap.exceptions import McapError
+    from mcap.records import Channel, DataEnd, Message, Schema
+    from mcap.stream_reader import StreamReader
     with file.open('rb') as f:
         head = f.read(8)
         if not head:
@@ -549,86 +553,21 @@ def _mcap_scan(file: Path) -> Iterator[tuple[str, object]]:
                                  'nothing can be recovered')
         if head != _MCAP_MAGIC:
             raise BagError(file, 'is not an MCAP file (bad magic)')
-
-        def records(read, end):
-            while True:
-                head = read(9)
-                if len(head) < 9:
+        f.seek(0)
+        reader = StreamReader(f, validate_crcs=True, record_size_limit=file.stat().st_size)
+        try:
+            for record in reader.records:
+                if isinstance(record, DataEnd):  # the data section is complete
                     return
-                op, length = head[0], struct.unpack('<Q', head[1:])[0]
-                if end is not None and length > end:
-                    return
-                body = read(length)
-                if len(body) < length:
-                    return  # the record the writer was in the middle of
-                yield op, body
-
-        def strings(buf, pos, n):
-            out = []
-            for _ in range(n):
-                (ln,) = struct.unpack_from('<I', buf, pos)
-                out.append(buf[pos + 4:pos + 4 + ln])
-                pos += 4 + ln
-            return out, pos
-
-        def inner(op, body):
-            if op == 0x03:
-                (sid,) = struct.unpack_from('<H', body, 0)
-                (name, enc, data), _ = strings(body, 2, 3)
-                return 'schema', (sid, name.decode(), enc.decode(), data.decode())
-            if op == 0x04:
-                cid, sid = struct.unpack_from('<HH', body, 0)
-                (topic, enc, meta), _ = strings(body, 4, 3)
-                return 'channel', (cid, sid, topic.decode(), enc.decode(), meta)
-            if op == 0x05:
-                cid, _, log_time, _ = struct.unpack_from('<HIQQ', body, 0)
-                return 'message', (cid, log_time, body[22:])
-            return None
-
-        size = file.stat().st_size
-        for op, body in records(f.read, size):
-            if op == 0x0F:  # DataEnd: the data section is complete
-                return
-            if op == 0x06:
-                try:
-                    _, _, usize, crc = struct.unpack_from('<QQQI', body, 0)
-                    (comp,), pos = strings(body, 28, 1)
-                    (csize,) = struct.unpack_from('<Q', body, pos)
-                    data = body[pos + 8:pos + 8 + csize]
-                    comp = comp.decode()
-                    if comp == 'zstd':
-                        try:
-                            from compression import zstd
-                        except ImportError:
-                            from backports import zstd
-                        data = zstd.decompress(data)
-                    elif comp == 'lz4':
-                        from lz4.frame import decompress
-                        data = decompress(data)
-                    elif comp:
-                        raise BagError(file, f'chunk compression {comp!r} is not supported')
-                    if len(data) != usize or (crc and zlib.crc32(data) != crc):
-                        return  # damaged chunk: stop at the last good one
-                except (struct.error, UnicodeDecodeError, RuntimeError, ValueError):
-                    return
-                items = []
-                for iop, ibody in records(_reader(memoryview(data)), len(data)):
-                    if (item := inner(iop, bytes(ibody))) is not None:
-                        items.append(item)
-                yield from items
-            elif (item := inner(op, body)) is not None:
-                yield item
-
-
-def _reader(buf: memoryview):
-    pos = 0
-
-    def read(n):
-        nonlocal pos
-        out = buf[pos:pos + n]
-        pos += len(out)
-        return out
-    return read
+                if isinstance(record, Schema):
+                    yield 'schema', (record.id, record.name, record.encoding, record.data.decode())
+                elif isinstance(record, Channel):
+                    yield 'channel', (record.id, record.schema_id, record.topic, record.message_encoding,
+                                      record.metadata)
+                elif isinstance(record, Message):
+                    yield 'message', (record.channel_id, record.log_time, record.data)
+        except (McapError, struct.error, UnicodeDecodeError, ValueError, EOFError):
+            return  # the record the writer was in the middle of, or a damaged chunk
 
 
 def _mcap_recover(bag: Path, file: Path) -> None:
@@ -683,11 +622,10 @@ def _mcap_recover(bag: Path, file: Path) -> None:
     tmpdir.rmdir()
 
 
-def _channel_qos(meta: bytes) -> list:
-    from rosbags.rosbag2.storage_mcap import get_qos
+def _channel_qos(meta: dict) -> list:
     try:
-        return get_qos(meta)
-    except (struct.error, UnicodeDecodeError, ReaderError, ValueError):
+        return parse_qos(meta.get('offered_qos_profiles', ''))
+    except (ReaderError, ValueError, TypeError):
         return []
 
 
