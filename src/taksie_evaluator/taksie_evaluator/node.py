@@ -11,7 +11,6 @@ pixels / r3m / liv with `weights` (a published .pt file).
 import json
 
 from rclpy.node import Node
-from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Image
 from std_msgs.msg import Float32, String
 
@@ -55,7 +54,7 @@ class EvaluatorNode(Node):
                                                  profile(c.SUBGOAL_REQUEST))
         # Depth 1: when embedding falls behind, the newest frame is the one worth judging.
         self.create_subscription(Image, p['image_topic'], self._on_frame,
-                                 QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT))
+                                 profile(c.CAMERA_IMAGE, latest=True))
         self.create_subscription(Image, c.SUBGOAL.topic, self._on_subgoal, profile(c.SUBGOAL))
         enc = self.core.encoder.config
         self.get_logger().info(f'progress evaluator up: {enc.kind} encoder ({enc.dim}-d), '

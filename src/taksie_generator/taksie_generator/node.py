@@ -20,7 +20,6 @@ from dataclasses import dataclass
 
 import torch
 from rclpy.node import Node
-from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Image
 from std_msgs.msg import String
 
@@ -79,7 +78,7 @@ class GeneratorNode(Node):
         self.create_subscription(String, c.COMMAND.topic, self._on_command, profile(c.COMMAND))
         self.create_subscription(String, c.SUBGOAL_REQUEST.topic, self._on_request, profile(c.SUBGOAL_REQUEST))
         self.create_subscription(Image, p['image_topic'], self._on_frame,
-                                 QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT))
+                                 profile(c.CAMERA_IMAGE, latest=True))
         self._cv = threading.Condition()
         self._frame = None  # (rgb, stamp, frame_id) of the newest good camera frame
         self._episode = 0  # bumped by every accepted command

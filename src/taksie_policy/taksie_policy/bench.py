@@ -23,7 +23,6 @@ import rclpy
 from geometry_msgs.msg import PoseStamped
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
-from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Image, JointState
 from std_msgs.msg import Bool, String
 
@@ -68,9 +67,9 @@ class Feeder(Node):
         super().__init__('policy_bench')
         self.frame = np.random.default_rng(1).integers(0, 256, (size, size, 3), dtype=np.uint8)
         self.cam = self.create_publisher(Image, c.CAMERA_IMAGE.topic,
-                                         QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT))
+                                         profile(c.CAMERA_IMAGE, latest=True))
         self.wrist = self.create_publisher(Image, c.WRIST_IMAGE.topic,
-                                           QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT))
+                                           profile(c.WRIST_IMAGE, latest=True))
         self.joints = self.create_publisher(JointState, c.JOINT_STATES.topic, profile(c.JOINT_STATES))
         self.gripper = self.create_publisher(JointState, c.GRIPPER_JOINT_STATES.topic, profile(c.GRIPPER_JOINT_STATES))
         self.pose = self.create_publisher(PoseStamped, c.CURRENT_POSE.topic, profile(c.CURRENT_POSE))

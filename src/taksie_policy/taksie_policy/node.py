@@ -24,7 +24,6 @@ import numpy as np
 import torch
 from geometry_msgs.msg import PoseStamped, TwistStamped
 from rclpy.node import Node
-from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Image, JointState
 from std_msgs.msg import Bool, Float64, String
 
@@ -109,10 +108,10 @@ class PolicyNode(Node):
             self.pub_cmd = self.create_publisher(TwistStamped, c.SERVO_TWIST.topic, profile(c.SERVO_TWIST))
         self.pub_gripper = self.create_publisher(Float64, c.GRIPPER_WIDTH.topic, profile(c.GRIPPER_WIDTH))
         self.create_subscription(Image, p['image_topic'], self._on_frame,
-                                 QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT))
+                                 profile(c.CAMERA_IMAGE, latest=True))
         if self.policy.uses_wrist:
             self.create_subscription(Image, p['wrist_image_topic'], self._on_wrist,
-                                     QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT))
+                                     profile(c.WRIST_IMAGE, latest=True))
         self.create_subscription(JointState, c.JOINT_STATES.topic, self._on_joints,
                                  profile(c.JOINT_STATES, latest=True))
         self.create_subscription(PoseStamped, c.CURRENT_POSE.topic, self._on_pose, profile(c.CURRENT_POSE, latest=True))
