@@ -177,7 +177,7 @@ def train(data: Data, cfg: TrainConfig, gcfg: GeneratorConfig, out: Path, *, nul
             save_generator(out, model, half=True)
             save_generator(run, model)
             checkpoint.save_optimizer(run, opt)
-            (run / STATE).write_text(json.dumps(state, indent=1) + '\n')
+            checkpoint.save_run_state(run / STATE, state)
         if cfg.stage == 2 and (state['step'] % cfg.sample_every == 0 or state['step'] == cfg.steps):
             write_grid(model, scheduler, data, pairs, cfg, null, out / 'samples' / f'step_{state["step"]:06d}.png')
     rate = (state['step'] - first) / max(time.monotonic() - start, 1e-9)

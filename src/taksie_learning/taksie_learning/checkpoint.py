@@ -99,6 +99,12 @@ def _atomic_write_bytes(path: Path, data: bytes) -> None:
     os.replace(tmp, path)
 
 
+def save_run_state(path: Path, state: Mapping[str, Any]) -> None:
+    """A training run's state as JSON at ``path``, written atomically (tmp + rename): a run killed
+    at any moment leaves the old state or the new one, never half of one."""
+    _atomic_write_bytes(Path(path), (json.dumps(state, indent=1) + '\n').encode())
+
+
 def _atomic_save_tensors(path: Path, tensors: dict[str, torch.Tensor],
                          metadata: dict[str, str] | None = None) -> None:
     tmp = path.with_name(path.name + '.tmp')

@@ -188,9 +188,7 @@ def _save(out: Path, config: TCNTrainConfig, net: EncoderNet, opt: torch.optim.O
           state: dict[str, Any]) -> None:
     checkpoint.save(out, config.encoder, net)
     checkpoint.save_optimizer(out, opt)
-    tmp = out / (STATE_FILE + '.tmp')
-    tmp.write_text(json.dumps(state, indent=1) + '\n')
-    os.replace(tmp, out / STATE_FILE)
+    checkpoint.save_run_state(out / STATE_FILE, state)
 
 
 def _resume(out: Path, config: TCNTrainConfig, net: EncoderNet, opt: torch.optim.Optimizer,

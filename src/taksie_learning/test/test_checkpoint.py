@@ -173,3 +173,16 @@ def test_optimizer_state_round_trip_continues_identically(tmp_path):
     wrong = torch.optim.AdamW([nn.Parameter(torch.zeros(1))])
     with pytest.raises(CheckpointError, match='parameter groups do not match'):
         checkpoint.load_optimizer(tmp_path, wrong)
+
+
+def test_run_state_is_written_whole_or_not_at_all(tmp_path, monkeypatch):
+    path = tmp_path / 'train_state.json'
+    checkpoint.save_run_state(path, {'step': 1})
+    assert json.loads(path.read_text()) == {'step': 1} and not list(tmp_path.glob('*.tmp'))
+
+    def killed(src, dst):  # the process dies between writing the new state and the rename
+        raise KeyboardInterrupt
+    monkeypatch.setattr(checkpoint.os, 'replace', killed)
+    with pytest.raises(KeyboardInterrupt):
+        checkpoint.save_run_state(path, {'step': 2})
+    assert json.loads(path.read_text()) == {'step': 1}  # the old state, whole

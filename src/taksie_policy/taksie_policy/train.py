@@ -19,7 +19,6 @@ import base64
 import copy
 import json
 import math
-import os
 import sys
 import time
 from dataclasses import asdict, dataclass
@@ -181,13 +180,6 @@ def plot_losses(history: list, path: Path) -> None:
     plt.close(fig)
 
 
-def write_atomic(path: Path, text: str) -> None:
-    """``path`` holds either its old or its new text, whenever the process is killed."""
-    tmp = path.with_name(path.name + '.tmp')
-    tmp.write_text(text)
-    os.replace(tmp, path)
-
-
 def train(demos: Demos, held_out: Demos | None, cfg: TrainConfig, pcfg: PolicyConfig, window: WindowConfig,
           out: Path, *, progress: bool = True, device: torch.device = torch.device('cpu')) -> dict:
     out = Path(out)
@@ -249,7 +241,7 @@ def train(demos: Demos, held_out: Demos | None, cfg: TrainConfig, pcfg: PolicyCo
             checkpoint.save_optimizer(run, opt)
             state['rng'] = {'numpy': rng.bit_generator.state,
                             'torch': base64.b64encode(bytes(gen.get_state().tolist())).decode()}
-            write_atomic(run / STATE, json.dumps(state, indent=1) + '\n')
+            checkpoint.save_run_state(run / STATE, state)
             plot_losses(state['history'], run / 'loss.png')
     rate = (state['step'] - first) / max(time.monotonic() - start, 1e-9)
     vals = [h['val'] for h in state['history'] if 'val' in h]
