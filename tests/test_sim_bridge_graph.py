@@ -15,7 +15,7 @@ from rclpy.node import Node
 from rclpy.qos import QoSProfile
 from sensor_msgs.msg import JointState
 
-from taksie_sim_bridge import graph
+from taksie_ros import launch
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -38,7 +38,7 @@ def test_main_job_opens_the_drawer_and_writes_before_and_after(tmp_path):
 def test_node_runs_from_its_installed_parameter_file_and_stops_on_sigint(tmp_path):
     params = Path(get_package_share_directory('taksie_sim_bridge')) / 'config' / 'sim_bridge.yaml'
     log = open(tmp_path / 'bridge.log', 'w')
-    proc = graph.start('taksie_sim_bridge', 'node', {'camera_width': 64, 'camera_height': 64},
+    proc = launch.start('taksie_sim_bridge', 'node', {'camera_width': 64, 'camera_height': 64},
                        params_file=params, log=log)
     ctx = Context()
     rclpy.init(context=ctx)
@@ -55,7 +55,7 @@ def test_node_runs_from_its_installed_parameter_file_and_stops_on_sigint(tmp_pat
         executor.shutdown()
         node.destroy_node()
         rclpy.shutdown(context=ctx)
-        code = graph.stop(proc)
+        code = launch.stop(proc)
         log.close()
     assert len(got) >= 10, (tmp_path / 'bridge.log').read_text()
     assert got[-1].name[0] == 'fr3_joint1'

@@ -32,7 +32,7 @@ from pathlib import Path
 import yaml
 from ament_index_python.packages import PackageNotFoundError, get_package_share_directory
 
-from taksie_sim_bridge.graph import executable
+from taksie_ros.launch import command
 
 
 class GraphError(ValueError):
@@ -49,28 +49,8 @@ class NodeSpec:
     params_file: str | None = None
 
     def command(self) -> list[str]:
-        cmd = [str(executable(self.package, self.executable)), '--ros-args', '-r', f'__node:={self.name}']
-        if self.params_file:
-            cmd += ['--params-file', self.params_file]
-        for key, value in self.parameters.items():
-            cmd += ['-p', f'{key}:={_ros_value(value)}']
-        for src, dst in self.remappings.items():
-            cmd += ['-r', f'{src}:={dst}']
-        return cmd
-
-
-def _ros_value(value) -> str:
-    if isinstance(value, bool):
-        return 'true' if value else 'false'
-    if isinstance(value, (list, tuple)):
-        return '[' + ','.join(_ros_value(v) for v in value) + ']'
-    if isinstance(value, str):
-        try:
-            plain = value != '' and yaml.safe_load(value) == value
-        except yaml.YAMLError:
-            plain = False
-        return value if plain else "'" + value.replace("'", "''") + "'"  # a string, as YAML reads it
-    return str(value)
+        return command(self.package, self.executable, self.parameters, node_name=self.name,
+                       params_file=self.params_file, remappings=self.remappings)
 
 
 def find_config(name: str) -> Path:

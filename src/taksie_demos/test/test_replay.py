@@ -27,7 +27,7 @@ from taksie_common.contract import QosSpec, Reliability
 from taksie_demos import replay_core as core
 from taksie_demos.replay import ReplayNode
 from taksie_ros import convert
-from taksie_sim_bridge.graph import executable
+from taksie_ros.launch import executable
 
 MS = 1_000_000
 T0 = 1_700_000_000 * 10**9

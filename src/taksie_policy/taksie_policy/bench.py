@@ -31,7 +31,7 @@ from taksie_common import fr3
 from taksie_common.report import table
 from taksie_ros import convert
 from taksie_ros.qos import profile
-from taksie_sim_bridge.graph import start, stop
+from taksie_ros.launch import start, stop
 
 from .core import PolicyRunner
 from .data import MOTION_STATE_DIM, robot_state
