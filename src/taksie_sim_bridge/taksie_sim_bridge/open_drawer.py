@@ -23,10 +23,10 @@ from taksie_common import contract as c
 from taksie_common import messages
 from taksie_common.contract import CONTROL_RATE
 from taksie_common.scene_state import SceneState
-from taksie_ros import convert
+from taksie_ros import convert, launch
 from taksie_ros.qos import profile
 
-from . import graph, scripted
+from . import scripted
 
 
 
@@ -79,7 +79,7 @@ class DrawerClient(Node):
 def run(out: Path, seed: int, real_time_factor: float, width: int) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     log = open(out / 'sim_bridge.log', 'w')
-    bridge = graph.start('taksie_sim_bridge', 'node', {
+    bridge = launch.start('taksie_sim_bridge', 'node', {
         'seed': seed, 'real_time_factor': real_time_factor,
         'camera_width': width, 'camera_height': width}, log=log)
     rclpy.init()
@@ -118,7 +118,7 @@ def run(out: Path, seed: int, real_time_factor: float, width: int) -> dict:
     finally:
         client.destroy_node()
         rclpy.try_shutdown()
-        graph.stop(bridge)
+        launch.stop(bridge)
         log.close()
     PILImage.fromarray(before).save(out / 'before.png')
     PILImage.fromarray(after).save(out / 'after.png')
