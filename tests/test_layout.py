@@ -94,3 +94,23 @@ def test_each_parameter_file_matches_its_node(path):
     assert sorted(listed) == sorted(declared), f'{path} lists {sorted(set(listed) ^ set(declared))} unlike {module}'
     differ = {k: (listed[k], declared[k]) for k in declared if listed[k] != declared[k]}
     assert not differ, f'{path}: (file, node) defaults differ: {differ}'
+
+
+def _import_graph():
+    import importlib.util
+    spec = importlib.util.spec_from_file_location('import_graph', SRC.parent / 'tools' / 'import_graph.py')
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_packages_import_only_lower_layers_and_no_private_names():
+    tool = _import_graph()
+    graph = tool.imports()
+    assert set(graph) == set(PACKAGES) and not graph['taksie_common']
+    assert tool.violations(graph) == []
+    # the rule bites: an upward import and a private name are both named
+    bad = tool.violations({'taksie_common': {'taksie_policy': ['a.py:1 taksie_policy.core']},
+                           'taksie_bringup': {'taksie_demos': ['b.py:2 taksie_demos.operator',
+                                                               'b.py:2 taksie_demos.operator._plan']}})
+    assert len(bad) == 2 and 'layer 0' in bad[0] and 'private' in bad[1]
