@@ -23,7 +23,8 @@ from sensor_msgs.msg import Image, JointState
 from std_msgs.msg import String
 
 from taksie_common import bags, contract, messages
-from taksie_common.bags import BagError, BagWriter, open_bag, reindex
+from taksie_common.bag_repair import reindex
+from taksie_common.bags import BagError, BagWriter, open_bag
 from taksie_ros import convert
 
 STORAGES = ['sqlite3', 'mcap']

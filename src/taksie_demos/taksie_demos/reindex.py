@@ -8,7 +8,8 @@ naming the file and the reason when the bag cannot be recovered.
 import argparse
 import sys
 
-from taksie_common.bags import BagError, open_bag, reindex
+from taksie_common.bag_repair import reindex
+from taksie_common.bags import BagError, open_bag
 
 
 def main(args=None) -> int:
