@@ -175,9 +175,12 @@ def _image(msg, msgtype: str) -> np.ndarray:
     return messages.image_to_rgb(msg)
 
 
-def decode(bag: Path, topics: EpisodeTopics = EpisodeTopics(), *, rate: float = contract.CONTROL_RATE) -> Episode:
-    """Reads one bag into an Episode (no cache)."""
-    bag = Path(bag)
+STREAMS = ('image', 'wrist', 'pose', 'gripper', 'joints', 'gripper_command', 'twist_command', 'pose_command')
+
+
+def _read_streams(bag: Path, topics: EpisodeTopics) -> tuple[dict, str | None, dict]:
+    """({stream key: (times, values)}, instruction, metadata) of a bag; raises EpisodeError when a
+    required stream is missing."""
     with open_bag(bag) as reader:
         present = reader.topics
         required = {'image': topics.image, 'pose': topics.pose, 'gripper': topics.gripper,
@@ -185,8 +188,7 @@ def decode(bag: Path, topics: EpisodeTopics = EpisodeTopics(), *, rate: float = 
         missing = [f'{k} ({t})' for k, t in required.items() if t not in present or not present[t].count]
         if missing:
             raise EpisodeError(f'bag {bag} lacks {", ".join(missing)}; it has {sorted(present)}')
-        streams = {key: ([], []) for key in ('image', 'wrist', 'pose', 'gripper', 'joints',
-                                             'gripper_command', 'twist_command', 'pose_command')}
+        streams = {key: ([], []) for key in STREAMS}
         by_topic = {getattr(topics, k): k for k in streams}
         instruction, metadata = None, {}
         wanted = [t for t in list(by_topic) + [topics.instruction, topics.metadata] if t in present]
@@ -203,78 +205,78 @@ def decode(bag: Path, topics: EpisodeTopics = EpisodeTopics(), *, rate: float = 
             times, values = streams[key]
             if key in ('image', 'wrist'):
                 values.append(_image(msg, m.msgtype))
-                times.append(_stamp(msg, m.timestamp_ns))
             elif key in ('pose', 'pose_command'):
                 pos, quat = messages.pose_to_arrays(msg)
                 values.append(np.concatenate([pos, quat]))
-                times.append(_stamp(msg, m.timestamp_ns))
             elif key == 'gripper':
                 values.append(float(np.sum(msg.position)))
-                times.append(_stamp(msg, m.timestamp_ns))
             elif key == 'twist_command':
                 values.append(np.concatenate(messages.twist_to_arrays(msg)))
-                times.append(_stamp(msg, m.timestamp_ns))
             elif key == 'joints':
                 values.append(np.asarray(msg.position, dtype=float))
-                times.append(_stamp(msg, m.timestamp_ns))
             else:
                 values.append(float(msg.data))
-                times.append(m.timestamp_ns * 1e-9)
+            times.append(m.timestamp_ns * 1e-9 if key == 'gripper_command' else _stamp(msg, m.timestamp_ns))
+    return streams, instruction, metadata
+
+
+def _in_order(stream: tuple) -> tuple[np.ndarray, np.ndarray]:
+    """(times, values) of a stream sorted by time (stable)."""
+    times, values = stream
+    o = np.argsort(times, kind='stable')
+    return np.asarray(times)[o], np.asarray(values)[o]
+
+
+def _actions(streams: dict, stamps: np.ndarray, ee_pose: np.ndarray, gripper: np.ndarray,
+             metadata: dict) -> tuple[np.ndarray, dict]:
+    """(T-1, 7) actions at the frames ``stamps`` and the metadata with its ``action_source``."""
+    # The action of step t is what was commanded after frame t, up to frame t + 1.
+    if streams['gripper_command'][0]:
+        width_cmd = sample_at(stamps[1:], *_in_order(streams['gripper_command']))
+    else:  # no commands recorded: opening where the gripper widens, closing where it narrows
+        step = gripper[1:] - gripper[:-1]
+        width_cmd = np.where(step > 1e-3, 1.0, np.where(step < -1e-3, 0.0, gripper[:-1]))
+    gripper_cmd = np.where(width_cmd > OPEN_WIDTH, 1.0, -1.0)
+    if streams['twist_command'][0]:
+        motion = twist_motion(stamps, *_in_order(streams['twist_command']))
+        source = 'twist'
+    elif streams['pose_command'][0]:  # the target in force at each frame (the measured pose before the first)
+        t_cmd, values = _in_order(streams['pose_command'])
+        targets = sample_at(stamps, t_cmd, values)
+        motion = pose_changes(np.where((stamps < t_cmd[0])[:, None], ee_pose, targets))
+        source = 'pose_target'
+    else:
+        motion, source = pose_changes(ee_pose), 'measured'
+    return actions_from(motion, gripper_cmd), dict(metadata, action_source=source)
+
+
+def decode(bag: Path, topics: EpisodeTopics = EpisodeTopics(), *, rate: float = contract.CONTROL_RATE) -> Episode:
+    """Reads one bag into an Episode (no cache)."""
+    bag = Path(bag)
+    streams, instruction, metadata = _read_streams(bag, topics)
     instruction = instruction or metadata.get('instruction')
     if not instruction:
         raise EpisodeError(f'bag {bag} has no instruction: neither {topics.instruction} nor an '
                            f'"instruction" in {topics.metadata}')
     t_img = np.asarray(streams['image'][0])
     order = np.argsort(t_img, kind='stable')
-    t_img = t_img[order]
-    keep = order[downsample_indices(t_img, rate)]
+    keep = order[downsample_indices(t_img[order], rate)]
     frames = np.stack([streams['image'][1][i] for i in keep])
-    stamps = np.asarray(streams['image'][0])[keep]
+    stamps = t_img[keep]
     if len(frames) < 2:
         raise EpisodeError(f'bag {bag} holds {len(frames)} camera frame(s); an episode needs 2')
-
-    def at(key):
-        times, values = streams[key]
-        o = np.argsort(times, kind='stable')
-        return sample_at(stamps, np.asarray(times)[o], np.asarray(values)[o])
-
     for key in ('pose', 'gripper', 'joints'):
         check_fresh(bag, getattr(topics, key), stamps, np.sort(np.asarray(streams[key][0])))
-    ee_pose, gripper, joints = at('pose'), at('gripper'), at('joints')
+    ee_pose, gripper, joints = (sample_at(stamps, *_in_order(streams[k])) for k in ('pose', 'gripper', 'joints'))
     wrist = None
     if streams['wrist'][0]:  # picked before stacking: no copy of the wrist frames left out
         times, values = streams['wrist']
         o = np.argsort(times, kind='stable')
         wrist = np.stack([values[i] for i in sample_at(stamps, np.asarray(times)[o], o)])
-    # The action of step t is what was commanded after frame t, up to frame t + 1.
-    if streams['gripper_command'][0]:
-        times, values = streams['gripper_command']
-        o = np.argsort(times, kind='stable')
-        width_cmd = sample_at(stamps[1:], np.asarray(times)[o], np.asarray(values)[o])
-    else:  # no commands recorded: opening where the gripper widens, closing where it narrows
-        step = gripper[1:] - gripper[:-1]
-        width_cmd = np.where(step > 1e-3, 1.0, np.where(step < -1e-3, 0.0, gripper[:-1]))
-    gripper_cmd = np.where(width_cmd > OPEN_WIDTH, 1.0, -1.0)
-    if streams['twist_command'][0]:
-        times, values = streams['twist_command']
-        o = np.argsort(times, kind='stable')
-        motion = twist_motion(stamps, np.asarray(times)[o], np.asarray(values)[o])
-        metadata = dict(metadata, action_source='twist')
-    elif streams['pose_command'][0]:  # the target in force at each frame (the measured pose before the first)
-        times, values = streams['pose_command']
-        o = np.argsort(times, kind='stable')
-        t_cmd = np.asarray(times)[o]
-        targets = sample_at(stamps, t_cmd, np.asarray(values)[o])
-        targets = np.where((stamps < t_cmd[0])[:, None], ee_pose, targets)
-        motion = pose_changes(targets)
-        metadata = dict(metadata, action_source='pose_target')
-    else:
-        motion = pose_changes(ee_pose)
-        metadata = dict(metadata, action_source='measured')
+    actions, metadata = _actions(streams, stamps, ee_pose, gripper, metadata)
     return Episode(name=bag.name, frames=frames, stamps=stamps, ee_pose=ee_pose.astype(np.float64),
                    gripper=gripper.astype(np.float32), joints=joints.astype(np.float32),
-                   actions=actions_from(motion, gripper_cmd), instruction=instruction,
-                   metadata=metadata, wrist=wrist)
+                   actions=actions, instruction=instruction, metadata=metadata, wrist=wrist)
 
 
 def _cache_key(bag: Path, topics: EpisodeTopics, rate: float) -> str:
