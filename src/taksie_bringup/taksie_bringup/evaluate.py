@@ -148,8 +148,7 @@ def run_workers(argv: list[str], workers: int, domain: int) -> int:
     return max(codes)
 
 
-def main(argv=None) -> int:
-    argv = list(sys.argv[1:] if argv is None else argv)
+def parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     ap.add_argument('--demos', type=Path, default=Path('bags/eval'),
                     help='evaluation demos (not trained on): each gives one rollout its scene and goals')
@@ -178,6 +177,12 @@ def main(argv=None) -> int:
     ap.add_argument('--set', action='append', default=[], metavar='NODE.PARAM=VALUE',
                     help='override a node parameter in every method graph, e.g. policy.command_mode=twist')
     ap.add_argument('--out', type=Path, default=Path('out/eval'))
+    return ap
+
+
+def main(argv=None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    ap = parser()
     args = ap.parse_args(argv)
     try:
         args.overrides = parse_set(args.set)
@@ -200,16 +205,7 @@ def main(argv=None) -> int:
     unknown = sorted(wanted - set(tasks.TASKS))
     if unknown:
         ap.exit(2, f'evaluate: error: unknown tasks {unknown}\n')
-    rollouts, demos, per_task = [], {}, {}
-    for ep in [] if args.no_single else sorted(eps, key=lambda e: e.name):
-        task, seed = ep.metadata.get('task'), ep.metadata.get('seed')
-        if task is None or seed is None or (wanted and task not in wanted):
-            continue
-        if args.per_task and per_task.get(task, 0) >= args.per_task:
-            continue
-        per_task[task] = per_task.get(task, 0) + 1
-        rollouts.append(Rollout(task, int(seed), ep.name))
-        demos[ep.name] = ep
+    rollouts, demos, per_task = single_rollouts(eps, wanted, args.per_task)
     chains_todo = [Chain(seed, CHAIN_LENGTH) for seed in chain_seeds(args.chains, args.chain_seed)]
     if not rollouts and not chains_todo:
         ap.exit(1, f'evaluate: error: no demo under {args.demos} with task and seed metadata matches, '
@@ -234,8 +230,29 @@ def main(argv=None) -> int:
                 evaluate_method(method, units, demos, encoder, args)
         finally:
             rclpy.try_shutdown()
-    if args.no_report:
-        return 0
+    if not args.no_report:
+        print(write_report(args, names, argv))
+    return 0
+
+
+def single_rollouts(eps: list, wanted: set, per_task: int) -> tuple[list, dict, dict]:
+    """(rollouts, demos by name, rollouts per task): each task's first ``per_task`` demos by name
+    (0: all) among ``wanted`` tasks (empty: all)."""
+    rollouts, demos, counts = [], {}, {}
+    for ep in sorted(eps, key=lambda e: e.name):
+        task, seed = ep.metadata.get('task'), ep.metadata.get('seed')
+        if task is None or seed is None or (wanted and task not in wanted):
+            continue
+        if per_task and counts.get(task, 0) >= per_task:
+            continue
+        counts[task] = counts.get(task, 0) + 1
+        rollouts.append(Rollout(task, int(seed), ep.name))
+        demos[ep.name] = ep
+    return rollouts, demos, counts
+
+
+def write_report(args, names: list, argv: list) -> str:
+    """--out/report.md (the tables, the chain plot, the command) and report.json from the results."""
     results = {n: read_results(args.out / n / 'results.jsonl') for n in names}
     chain_results = {n: read_results(args.out / n / 'chains.jsonl') for n in names}
     text = report(results, args, chain_results)
@@ -245,8 +262,7 @@ def main(argv=None) -> int:
     text += f'\nMade by: `evaluate {" ".join(argv)}`\n'
     (args.out / 'report.md').write_text(text)
     (args.out / 'report.json').write_text(json.dumps({'single': results, 'chains': chain_results}, indent=1) + '\n')
-    print(text)
-    return 0
+    return text
 
 
 if __name__ == '__main__':
