@@ -10,7 +10,8 @@ Jobs are (task, index) pairs with a seed derived from (--seed, task, index), so 
 depend on which worker ran it or in what order. Demos that fail their detector are discarded and
 logged. Writes `manifest.json` (one entry per kept demo, plus the discarded ones) and
 `manifest.md` (statistics) into --out. A run that is stopped resumes: rerun the same command and
-the demos already made (their workers' results are kept in --out/.work) are not made again.
+the demos already made (a stopped run's workers' results in --out/.work, a finished run's
+manifest) are not made again; a larger --per-task adds to a finished set.
 """
 
 import argparse
@@ -138,7 +139,7 @@ def statistics(kept: list, discarded: list) -> str:
     return '\n'.join(lines)
 
 
-def main(argv=None) -> None:
+def parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     parser.add_argument('--out', type=Path, default=Path('bags/sim'))
     parser.add_argument('--per-task', type=int, default=10)
@@ -158,7 +159,72 @@ def main(argv=None) -> None:
                              'twist_noise); the recorded commands, the labels, stay the operator\'s')
     parser.add_argument('--worker-jobs', type=Path, help=argparse.SUPPRESS)
     parser.add_argument('--worker-results', type=Path, help=argparse.SUPPRESS)
-    args = parser.parse_args(argv)
+    return parser
+
+
+def made_before(out: Path) -> list:
+    """The records of demos an earlier run made: a stopped run's workers' results (--out/.work) and
+    a finished run's manifest. Their (task, index) are not made again."""
+    work = out / '.work'
+    records = [json.loads(line) for f in sorted(work.glob('results*.jsonl')) for line in f.read_text().splitlines()
+               if line]
+    if (out / 'manifest.json').exists():
+        manifest = json.loads((out / 'manifest.json').read_text())
+        records += manifest['demos'] + manifest['discarded']
+    unique = {}
+    for r in records:
+        unique.setdefault((r['task'], r['index']), r)
+    return list(unique.values())
+
+
+def remove_unfinished(out: Path, earlier: list) -> None:
+    """Removes the bags of episodes in flight when a run stopped: the recorder never closed them."""
+    recorded = {r['bag'] for r in earlier if r.get('bag')}
+    for bag in sorted(b for b in out.iterdir() if b.is_dir() and not b.name.startswith('.')):
+        if bag.name not in recorded:
+            print(f'removing {bag}: an episode the stopped run did not finish', flush=True)
+            shutil.rmtree(bag)
+
+
+def start_workers(args, jobs: list, work: Path, domains: list) -> tuple[list, list]:
+    """One `generate` worker process per reserved domain, each with every N-th job; (processes,
+    their result files)."""
+    run = len(list(work.glob('results*.jsonl')))  # this run's result files come after the earlier ones'
+    procs, results = [], []
+    for w in range(args.workers):
+        share = jobs[w::args.workers]
+        if not share:
+            continue
+        jobs_file, results_file = work / f'jobs{run + w}.json', work / f'results{run + w}.jsonl'
+        jobs_file.write_text(json.dumps(share))
+        results_file.write_text('')
+        results.append(results_file)
+        env = dict(os.environ, ROS_DOMAIN_ID=str(domains[w][0]), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
+        procs.append(subprocess.Popen(
+            [sys.executable, '-m', 'taksie_demos.generate', '--out', str(args.out),
+             '--storage', args.storage, '--size', str(args.size), '--wrist-size', str(args.wrist_size),
+             '--style', args.style, '--dart', str(args.dart),
+             '--worker-jobs', str(jobs_file), '--worker-results', str(results_file)], env=env))
+    return procs, results
+
+
+def write_manifest(args, records: list, made_now: int, wall: float) -> str:
+    """--out/manifest.json (every demo kept and discarded) and manifest.md (the statistics)."""
+    kept = sorted((r for r in records if r['success']), key=lambda r: (r['task'], r['index']))
+    discarded = [r for r in records if not r['success']]
+    manifest = {'seed': args.seed, 'per_task': args.per_task, 'style': args.style, 'dart': args.dart,
+                'storage': args.storage, 'camera_size': args.size, 'wrist_camera_size': args.wrist_size,
+                'wall_seconds': round(wall, 1), 'workers': args.workers, 'demos': kept, 'discarded': discarded}
+    (args.out / 'manifest.json').write_text(json.dumps(manifest, indent=1) + '\n')
+    stats = (f'{made_now / wall * 60:.1f} demos attempted per minute ({args.workers} workers, {wall:.0f} s)\n\n'
+             + statistics(kept, discarded))
+    (args.out / 'manifest.md').write_text(stats)
+    return stats
+
+
+def main(argv=None) -> None:
+    ap = parser()
+    args = ap.parse_args(argv)
     if args.worker_jobs:
         run_worker(json.loads(args.worker_jobs.read_text()), args.out, args.storage, args.size,
                    args.style, args.dart, args.worker_results, args.wrist_size)
@@ -166,65 +232,28 @@ def main(argv=None) -> None:
     for name in args.tasks:
         tasks.get(name)
     if args.per_task < 1 or args.workers < 1:
-        parser.error('--per-task and --workers must be at least 1')
+        ap.error('--per-task and --workers must be at least 1')
     if args.wrist_size and not 16 <= args.wrist_size <= 2048:
-        parser.error('--wrist-size must be 0 or 16..2048 px')
+        ap.error('--wrist-size must be 0 or 16..2048 px')
     if not 0.0 <= args.dart <= 0.1:
-        parser.error('--dart must lie in [0, 0.1] m/s')
+        ap.error('--dart must lie in [0, 0.1] m/s')
     args.out.mkdir(parents=True, exist_ok=True)
     work = args.out / '.work'
     work.mkdir(exist_ok=True)
-    # A run that was stopped left its workers' results here: those demos are not made again.
-    earlier = [json.loads(line) for f in sorted(work.glob('results*.jsonl')) for line in f.read_text().splitlines()
-               if line]
+    earlier = made_before(args.out)
     done = {(r['task'], r['index']) for r in earlier}
-    all_jobs = [j for j in jobs_for(args.tasks, args.per_task, args.seed) if (j['task'], j['index']) not in done]
+    jobs = [j for j in jobs_for(args.tasks, args.per_task, args.seed) if (j['task'], j['index']) not in done]
     if done:
-        print(f'resuming: {len(done)} demos made before, {len(all_jobs)} to go', flush=True)
-        # The episodes in flight when it stopped have no record: the recorder never closed them.
-        recorded = {r['bag'] for r in earlier if r.get('bag')}
-        listed = set()
-        if (args.out / 'manifest.json').exists():
-            listed = {r['bag'] for r in json.loads((args.out / 'manifest.json').read_text())['demos'] if r.get('bag')}
-        for bag in sorted(b for b in args.out.iterdir() if b.is_dir() and not b.name.startswith('.')):
-            if bag.name not in recorded | listed:
-                print(f'removing {bag}: an episode the stopped run did not finish', flush=True)
-                shutil.rmtree(bag)
-    run = len(list(work.glob('results*.jsonl')))  # this run's result files come after the earlier ones'
-    procs, results = [], []
+        print(f'resuming: {len(done)} demos made before, {len(jobs)} to go', flush=True)
+        remove_unfinished(args.out, earlier)
     start = time.monotonic()
     domains = reserve_domains(args.workers)
-    for w in range(args.workers):
-        share = all_jobs[w::args.workers]
-        if not share:
-            continue
-        jobs_file, results_file = work / f'jobs{run + w}.json', work / f'results{run + w}.jsonl'
-        jobs_file.write_text(json.dumps(share))
-        results_file.write_text('')
-        results.append(results_file)
-        env = dict(os.environ, ROS_DOMAIN_ID=str(domains[w][0]),
-                   ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
-        procs.append(subprocess.Popen(
-            [sys.executable, '-m', 'taksie_demos.generate', '--out', str(args.out),
-             '--storage', args.storage, '--size', str(args.size), '--wrist-size', str(args.wrist_size),
-             '--style', args.style, '--dart', str(args.dart),
-             '--worker-jobs', str(jobs_file), '--worker-results', str(results_file)], env=env))
+    procs, results = start_workers(args, jobs, work, domains)
     codes = [p.wait() for p in procs]
     for _, lock in domains:
         lock.close()
-    records = earlier + [json.loads(line) for f in results for line in f.read_text().splitlines() if line]
-    wall = time.monotonic() - start
-    kept = sorted((r for r in records if r['success']), key=lambda r: (r['task'], r['index']))
-    discarded = [r for r in records if not r['success']]
-    manifest = {'seed': args.seed, 'per_task': args.per_task, 'style': args.style, 'dart': args.dart, 'storage': args.storage,
-                'camera_size': args.size, 'wrist_camera_size': args.wrist_size, 'wall_seconds': round(wall, 1), 'workers': args.workers,
-                'demos': kept, 'discarded': discarded}
-    (args.out / 'manifest.json').write_text(json.dumps(manifest, indent=1) + '\n')
-    stats = statistics(kept, discarded)
-    rate = (len(records) - len(earlier)) / wall * 60
-    stats = f'{rate:.1f} demos attempted per minute ({args.workers} workers, {wall:.0f} s)\n\n' + stats
-    (args.out / 'manifest.md').write_text(stats)
-    print(stats)
+    made = [json.loads(line) for f in results for line in f.read_text().splitlines() if line]
+    print(write_manifest(args, earlier + made, len(made), max(time.monotonic() - start, 1e-9)))
     if any(codes):
         sys.exit(f'a worker failed (exit codes {codes}); rerun the command to finish the set')
     for f in list(work.glob('jobs*.json')) + list(work.glob('results*.jsonl')):

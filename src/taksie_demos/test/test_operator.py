@@ -240,6 +240,10 @@ def test_generate_resumes_a_stopped_run_without_remaking_its_demos(tmp_path):
     manifest = json.loads((out / 'manifest.json').read_text())
     assert [d['index'] for d in manifest['demos']] == [0] and [d['index'] for d in manifest['discarded']] == [1]
     assert (out / 'done_bag').exists() and not (out / 'unfinished_bag').exists() and not work.exists()
+    # the finished set, asked for again, is not made again (its manifest lists it); nor is it lost
+    generate.main(['--out', str(out), '--per-task', '2', '--tasks', 'turn_on_led'])
+    again = json.loads((out / 'manifest.json').read_text())
+    assert again['demos'] == manifest['demos'] and again['discarded'] == manifest['discarded']
 
 
 def test_concurrent_generate_runs_get_different_ros_domains(tmp_path):
