@@ -1,4 +1,4 @@
-"""The scripted teleoperator (`operator.py`, `skills.py`), driven against the real PyBullet sim.
+"""The scripted teleoperator (`operator.py`, the `skills` package), driven against the real PyBullet sim.
 
 A driver plays the ROS node's part without ROS: every control step (16 physics ticks, 15 Hz) it
 hands the operator the bridge's TCP pose and gripper width, applies the twist (only while the
