@@ -81,3 +81,32 @@ def test_generate_record_read_and_replay(tmp_path):
     first = stamps.index(received[0])
     assert received == stamps[first:first + len(received)] and first + len(received) >= len(stamps) - 2
     assert (got[0].width, got[0].height) == (32, 32)
+
+
+def _processes_naming(text: str) -> list:
+    """PIDs of live processes whose command line contains ``text``."""
+    pids = []
+    for proc in Path('/proc').iterdir():
+        try:
+            if proc.name.isdigit() and text in (proc / 'cmdline').read_bytes().replace(b'\0', b' ').decode():
+                pids.append(int(proc.name))
+        except OSError:
+            continue
+    return pids
+
+
+def test_a_stopped_generate_leaves_no_worker_behind(tmp_path):
+    """SIGTERM to `generate` stops its workers too; its records stay for the rerun."""
+    out = tmp_path / 'bags'
+    proc = subprocess.Popen([str(ROOT / 'tools' / 'ros2run'), 'taksie_demos', 'generate', '--out', str(out),
+                             '--per-task', '3', '--tasks', 'turn_on_led', '--workers', '1', '--size', '32'],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    deadline = time.monotonic() + 120
+    while not any(b.is_dir() and not b.name.startswith('.') for b in out.glob('*')) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    assert _processes_naming(str(out / '.work')), 'no worker started'
+    proc.terminate()
+    output = proc.communicate(timeout=30)[0]
+    assert proc.returncode != 0 and 'rerun the command' in output, output[-2000:]
+    assert not _processes_naming(str(out / '.work')), 'a worker outlived the stopped run'
+    assert (out / '.work').is_dir() and not (out / 'manifest.json').exists()

@@ -19,6 +19,7 @@ import fcntl
 import json
 import os
 import shutil
+import signal
 import subprocess
 import sys
 import tempfile
@@ -208,6 +209,25 @@ def start_workers(args, jobs: list, work: Path, domains: list) -> tuple[list, li
     return procs, results
 
 
+def wait_for(procs: list) -> tuple[list, bool]:
+    """The workers' exit codes, and whether this run was stopped. A SIGINT or SIGTERM to this
+    process is passed on to every worker and awaited (each closes its recording and stops; the
+    episode in flight is not done and a rerun makes it), so no worker outlives the run."""
+    stopped = []
+
+    def forward(signum, _frame):
+        stopped.append(signum)
+        for p in procs:
+            if p.poll() is None:
+                p.send_signal(signum)
+    previous = {s: signal.signal(s, forward) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        return [p.wait() for p in procs], bool(stopped)
+    finally:
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+
+
 def write_manifest(args, records: list, made_now: int, wall: float) -> str:
     """--out/manifest.json (every demo kept and discarded) and manifest.md (the statistics)."""
     kept = sorted((r for r in records if r['success']), key=lambda r: (r['task'], r['index']))
@@ -249,9 +269,11 @@ def main(argv=None) -> None:
     start = time.monotonic()
     domains = reserve_domains(args.workers)
     procs, results = start_workers(args, jobs, work, domains)
-    codes = [p.wait() for p in procs]
+    codes, stopped = wait_for(procs)
     for _, lock in domains:
         lock.close()
+    if stopped:
+        sys.exit(f'stopped; rerun the command to finish the set ({work} keeps what was made)')
     made = [json.loads(line) for f in results for line in f.read_text().splitlines() if line]
     print(write_manifest(args, earlier + made, len(made), max(time.monotonic() - start, 1e-9)))
     if any(codes):
