@@ -17,7 +17,6 @@ A sample grid (current | generated | ground truth) is written to --out/samples e
 import argparse
 import json
 import sys
-import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -31,14 +30,12 @@ from taksie_learning.checkpoint import CheckpointError
 from taksie_learning.cli import int_tuple
 from taksie_learning.images import resize_frames
 from taksie_learning.text import CLIPText, MiniLMText
+from taksie_learning.training import STATE_FILE, Run
 
 from .data import all_frames, history_batch, keyframe_pairs
 from .model import (GeneratorConfig, build_generator, condition_dropout, images_to_tensor,
                     load_generator, save_generator)
 from .sampling import diffusion_loss, make_scheduler, sample
-
-STATE = 'train_state.json'
-
 
 @dataclass(frozen=True)
 class TrainConfig:
@@ -129,13 +126,11 @@ def train(data: Data, cfg: TrainConfig, gcfg: GeneratorConfig, out: Path, *, nul
           init: Path | None = None, progress: bool = True) -> dict:
     torch.manual_seed(cfg.seed)
     out = Path(out)
-    run = out / 'train'
-    state = {'step': 0, 'train': asdict(cfg), 'history': []}
-    if (run / STATE).exists():
-        state = json.loads((run / STATE).read_text())
-        if state['train']['stage'] != cfg.stage:
-            raise CheckpointError(f'{run / STATE}: a stage {state["train"]["stage"]} run, not stage {cfg.stage}')
-        model = load_generator(run)
+    run_dir = out / 'train'
+    run = Run(run_dir / STATE_FILE, {'train': asdict(cfg)}, seed=cfg.seed)
+    run.require('stage', cfg.stage)
+    if run.resumed:
+        model = load_generator(run_dir)
         if model.config != gcfg:
             raise CheckpointError(f'{out}: the checkpoint was built with another generator config')
     elif init is not None:
@@ -145,44 +140,40 @@ def train(data: Data, cfg: TrainConfig, gcfg: GeneratorConfig, out: Path, *, nul
         model = build_generator(gcfg)
     model.train()
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr)
-    if state['step']:
-        checkpoint.load_optimizer(run, opt)
+    if run.step:
+        checkpoint.load_optimizer(run_dir, opt)
     scheduler = make_scheduler(gcfg)
     pairs = keyframe_pairs(data.keys)
     frames_index = all_frames([len(f) for f in data.frames])
-    rng = np.random.default_rng([cfg.seed, state['step']])
-    gen = torch.Generator().manual_seed(cfg.seed * 1_000_003 + state['step'])
-    start = time.monotonic()
-    first = state['step']
-    bar = tqdm(range(first, cfg.steps), initial=first, total=cfg.steps, desc=f'stage {cfg.stage}',
-               disable=not progress)
-    for step in bar:
+
+    def save() -> None:
+        save_generator(out, model, half=True)
+        save_generator(run_dir, model)
+        checkpoint.save_optimizer(run_dir, opt)
+
+    for step in run.steps(cfg.steps, save, every=cfg.checkpoint_every, desc=f'stage {cfg.stage}',
+                          progress=progress):
         target, current, tokens, mask, history, history_len = batch_tensors(
-            data, cfg, gcfg, rng, null, pairs, frames_index)
+            data, cfg, gcfg, run.rng, null, pairs, frames_index)
         target = model.encode(target)
         current = model.encode(current) if cfg.stage == 2 else torch.zeros_like(target)
         if cfg.stage == 2:
-            d = condition_dropout(tokens, mask, current, null[0], null[1], p=cfg.dropout, generator=gen)
+            d = condition_dropout(tokens, mask, current, null[0], null[1], p=cfg.dropout, generator=run.gen)
             tokens, mask, current = d.text_tokens, d.text_mask, d.current
         loss = diffusion_loss(model, scheduler, target, current, tokens, mask, history, history_len,
-                              generator=gen)
+                              generator=run.gen)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
-        state['step'] = step + 1
-        bar.set_postfix(loss=f'{loss.item():.4f}')
-        if state['step'] % 50 == 0 or state['step'] == cfg.steps:
-            state['history'].append({'step': state['step'], 'loss': float(loss.item())})
-        if state['step'] % cfg.checkpoint_every == 0 or state['step'] == cfg.steps:
-            save_generator(out, model, half=True)
-            save_generator(run, model)
-            checkpoint.save_optimizer(run, opt)
-            checkpoint.save_run_state(run / STATE, state)
-        if cfg.stage == 2 and (state['step'] % cfg.sample_every == 0 or state['step'] == cfg.steps):
-            write_grid(model, scheduler, data, pairs, cfg, null, out / 'samples' / f'step_{state["step"]:06d}.png')
-    rate = (state['step'] - first) / max(time.monotonic() - start, 1e-9)
-    return {'step': state['step'], 'loss': state['history'][-1]['loss'] if state['history'] else None,
-            'steps_per_s': rate, 'pairs': len(pairs), 'frames': len(frames_index)}
+        n = step + 1
+        if n % 50 == 0 or n == cfg.steps:
+            run.log({'step': n, 'loss': float(loss.item())}, loss=f'{loss.item():.4f}')
+        elif n % 10 == 0:
+            run.show(loss=f'{loss.item():.4f}')
+        if cfg.stage == 2 and (n % cfg.sample_every == 0 or n == cfg.steps):
+            write_grid(model, scheduler, data, pairs, cfg, null, out / 'samples' / f'step_{n:06d}.png')
+    return {'step': run.step, 'loss': run.history[-1]['loss'] if run.history else None,
+            'steps_per_s': run.steps_per_s, 'pairs': len(pairs), 'frames': len(frames_index)}
 
 
 def main(argv=None) -> int:

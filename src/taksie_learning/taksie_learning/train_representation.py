@@ -32,23 +32,18 @@ import json
 import math
 import os
 import sys
-import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, ClassVar
+from typing import ClassVar
 
 import numpy as np
 import torch
 import torch.nn.functional as F
-from tqdm import tqdm
 
 from taksie_learning import checkpoint, episodes
-from taksie_learning.checkpoint import CheckpointError
-from taksie_learning.representation import EncoderConfig, EncoderNet, build_net, frames_to_input
-
-STATE_FILE = 'train_state.json'
-
+from taksie_learning.representation import EncoderConfig, build_net, frames_to_input
+from taksie_learning.training import STATE_FILE, Run
 
 @dataclass(frozen=True)
 class TCNTrainConfig:
@@ -184,35 +179,6 @@ def _prepare(episodes: Sequence[np.ndarray], size: int) -> tuple[torch.Tensor, n
     return torch.cat(chunks), np.concatenate([[0], np.cumsum(lens)[:-1]]), lens
 
 
-def _save(out: Path, config: TCNTrainConfig, net: EncoderNet, opt: torch.optim.Optimizer,
-          state: dict[str, Any]) -> None:
-    checkpoint.save(out, config.encoder, net)
-    checkpoint.save_optimizer(out, opt)
-    checkpoint.save_run_state(out / STATE_FILE, state)
-
-
-def _resume(out: Path, config: TCNTrainConfig, net: EncoderNet, opt: torch.optim.Optimizer,
-            expect: dict[str, Any]) -> dict[str, Any]:
-    path = out / STATE_FILE
-    try:
-        state = json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError) as err:
-        raise CheckpointError(f'cannot read {path}: {err}') from err
-    saved = checkpoint.config_from_dict(TCNTrainConfig, state['config'], source=str(path))
-    if saved != config:
-        diff = [f.name for f in dataclasses.fields(config)
-                if getattr(saved, f.name) != getattr(config, f.name)]
-        raise CheckpointError(f'{path}: trained with a different config (field {diff[0]!r}: '
-                              f'{getattr(saved, diff[0])!r} vs {getattr(config, diff[0])!r})')
-    for key, value in expect.items():
-        if state[key] != value:
-            raise CheckpointError(f'{path}: {key} was {state[key]!r}, this run has {value!r}')
-    _, loaded = checkpoint.load(out, EncoderConfig, build_net)
-    net.load_state_dict(loaded.state_dict())
-    checkpoint.load_optimizer(out, opt)
-    return state
-
-
 def train(episodes: Sequence[np.ndarray], config: TCNTrainConfig, out_dir: str | os.PathLike[str], *,
           steps: int, batch: int, seed: int, progress: bool = True) -> TrainMetrics:
     """Train (or resume) a tcn encoder on ``episodes`` (each uint8 (T, H, W, 3), T >= 3) until
@@ -230,21 +196,25 @@ def train(episodes: Sequence[np.ndarray], config: TCNTrainConfig, out_dir: str |
         net = build_net(config.encoder)
     net.train()
     opt = torch.optim.AdamW(net.parameters(), lr=config.lr, weight_decay=config.weight_decay)
-    rng = np.random.default_rng(seed)
-    expect = {'seed': seed, 'batch': batch, 'episode_lengths': lengths.tolist()}
-    state: dict[str, Any] = {'step': 0, 'history': [], **expect}
-    if (out / STATE_FILE).exists():
-        state = _resume(out, config, net, opt, expect)
-        rng.bit_generator.state = state['rng']
-    start = int(state['step'])
+    run = Run(out / STATE_FILE, {}, seed=seed)
+    for key, value in {'config': checkpoint.config_to_dict(config), 'seed': seed, 'batch': batch,
+                       'episode_lengths': lengths.tolist()}.items():
+        run.require(key, value)
+    if run.resumed:
+        _, loaded = checkpoint.load(out, EncoderConfig, build_net)
+        net.load_state_dict(loaded.state_dict())
+        checkpoint.load_optimizer(out, opt)
+
+    def save() -> None:
+        checkpoint.save(out, config.encoder, net)
+        checkpoint.save_optimizer(out, opt)
+
     window: list[dict[str, float]] = []
-    t0 = time.perf_counter()
-    bar = tqdm(range(start, steps), initial=start, total=steps, disable=not progress, desc='tcn')
-    for step in bar:
-        ep, idx = sample_triplets(rng, lengths, batch)
-        perms = [rng.permutation(batch) for _ in range(config.num_negatives)]
+    for step in run.steps(steps, save, every=config.checkpoint_every, desc='tcn', progress=progress):
+        ep, idx = sample_triplets(run.rng, lengths, batch)
+        perms = [run.rng.permutation(batch) for _ in range(config.num_negatives)]
         flat = torch.from_numpy((offsets[ep][:, None] + idx).reshape(-1))
-        x = augment(frames[flat], rng, crop_scale=config.crop_scale, jitter=config.jitter)
+        x = augment(frames[flat], run.rng, crop_scale=config.crop_scale, jitter=config.jitter)
         e = net(x).view(batch, 3, -1)
         loss, logged = tcn_loss(e, torch.from_numpy(ep), perms, l1_weight=config.l1_weight,
                                 l2_weight=config.l2_weight)
@@ -255,21 +225,12 @@ def train(episodes: Sequence[np.ndarray], config: TCNTrainConfig, out_dir: str |
         done = step + 1
         if done % config.log_every == 0 or done == steps:
             mean = {k: float(np.mean([w[k] for w in window])) for k in window[0]}
-            state['history'].append({'step': done, **mean})
-            bar.set_postfix(loss=f'{mean["loss"]:.3f}', aligned=f'{mean["aligned"]:.2f}')
+            run.log({'step': done, **mean}, loss=f'{mean["loss"]:.3f}', aligned=f'{mean["aligned"]:.2f}')
             window = []
-        if done % config.checkpoint_every == 0 or done == steps:
-            state.update(step=done, rng=rng.bit_generator.state,
-                         config=checkpoint.config_to_dict(config))
-            _save(out, config, net, opt, state)
-    bar.close()
-    ran = steps - start
-    rate = ran / (time.perf_counter() - t0) if ran > 0 else 0.0
     nan = {'loss': math.nan, 'tcn': math.nan, 'aligned': math.nan}
-    last = state['history'][-1] if state['history'] else nan
-    return TrainMetrics(step=max(start, steps), loss=last['loss'],
-                        tcn_loss=last['tcn'], aligned=last['aligned'], steps_per_s=rate,
-                        history=list(state['history']))
+    last = run.history[-1] if run.history else nan
+    return TrainMetrics(step=max(run.step, steps), loss=last['loss'], tcn_loss=last['tcn'],
+                        aligned=last['aligned'], steps_per_s=run.steps_per_s, history=list(run.history))
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -15,30 +15,25 @@ Writes --out/train/loss.png.
 from __future__ import annotations
 
 import argparse
-import base64
 import copy
 import json
 import math
 import sys
-import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
 import torch
-from tqdm import tqdm
 
 from taksie_learning import checkpoint, episodes
 from taksie_learning.checkpoint import CheckpointError
 from taksie_learning.cli import DEVICES, int_tuple, resolve_device
 from taksie_learning.images import resize_frames
+from taksie_learning.training import STATE_FILE, Run
 
 from .data import MOTION_STATE_DIM, STATE_DIM, WindowConfig, augment, chunks, extend, robot_state, sample_windows, tcp_motions
 from .model import (PolicyConfig, build_policy, diffusion_loss, images_to_input, load_policy,
                     save_policy, training_scheduler)
-
-STATE = 'train_state.json'
-
 
 SCHEDULES = ('cosine', 'constant')
 
@@ -183,16 +178,14 @@ def plot_losses(history: list, path: Path) -> None:
 def train(demos: Demos, held_out: Demos | None, cfg: TrainConfig, pcfg: PolicyConfig, window: WindowConfig,
           out: Path, *, progress: bool = True, device: torch.device = torch.device('cpu')) -> dict:
     out = Path(out)
-    run = out / 'train'
+    run_dir = out / 'train'
     torch.manual_seed(cfg.seed)
-    state = {'step': 0, 'train': asdict(cfg), 'window': asdict(window), 'history': []}
-    if (run / STATE).exists():
-        state = json.loads((run / STATE).read_text())
-        model, ema = load_policy(run), load_policy(run / 'ema')
+    run = Run(run_dir / STATE_FILE, {'train': asdict(cfg)}, seed=cfg.seed)
+    run.require('window', asdict(window))
+    if run.resumed:
+        model, ema = load_policy(run_dir), load_policy(run_dir / 'ema')
         if model.config != pcfg:
             raise CheckpointError(f'{out}: the run was started with another policy config')
-        if state['window'] != asdict(window):
-            raise CheckpointError(f'{out}: the run was started with windows {state["window"]}')
     else:
         model = build_policy(pcfg)
         model.set_statistics(np.concatenate(demos.actions), np.concatenate(demos.states))
@@ -201,19 +194,21 @@ def train(demos: Demos, held_out: Demos | None, cfg: TrainConfig, pcfg: PolicyCo
     model.train()
     ema.eval()
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=1e-6)
-    if state['step']:
-        checkpoint.load_optimizer(run, opt)  # torch moves the state to the parameters' device
+    if run.step:
+        checkpoint.load_optimizer(run_dir, opt)  # torch moves the state to the parameters' device
     sched = training_scheduler(pcfg)
-    rng, gen = np.random.default_rng(cfg.seed), torch.Generator().manual_seed(cfg.seed * 1_000_003)
-    if 'rng' in state:  # where the stopped run's draws were: a resumed run is the uninterrupted one
-        rng.bit_generator.state = state['rng']['numpy']
-        gen.set_state(torch.tensor(list(base64.b64decode(state['rng']['torch'])), dtype=torch.uint8))
-    first, start = state['step'], time.monotonic()
-    bar = tqdm(range(first, cfg.steps), initial=first, total=cfg.steps, desc='policy', disable=not progress)
-    for step in bar:
-        rows = sample_windows(demos.lengths, cfg.batch, window, rng)
-        obs, acts = batch(model, demos, rows, window, gen)
-        loss = diffusion_loss(model, sched, obs, acts, generator=gen)
+
+    def save() -> None:
+        save_policy(out, ema, half=True)
+        save_policy(run_dir, model)
+        save_policy(run_dir / 'ema', ema)
+        checkpoint.save_optimizer(run_dir, opt)
+        plot_losses(run.history, run_dir / 'loss.png')
+
+    for step in run.steps(cfg.steps, save, every=cfg.checkpoint_every, desc='policy', progress=progress):
+        rows = sample_windows(demos.lengths, cfg.batch, window, run.rng)
+        obs, acts = batch(model, demos, rows, window, run.gen)
+        loss = diffusion_loss(model, sched, obs, acts, generator=run.gen)
         for group in opt.param_groups:
             group['lr'] = learning_rate(cfg, step)
         opt.zero_grad(set_to_none=True)
@@ -224,29 +219,17 @@ def train(demos: Demos, held_out: Demos | None, cfg: TrainConfig, pcfg: PolicyCo
         with torch.no_grad():
             for pe, pm in zip(ema.parameters(), model.parameters()):
                 pe.lerp_(pm, 1 - decay)
-        state['step'] = n = step + 1
-        entry = {'step': n, 'loss': loss.item()} if n % 50 == 0 or n == cfg.steps else None
+        n = step + 1
         if held_out is not None and (n % cfg.val_every == 0 or n == cfg.steps):
-            entry = entry or {'step': n, 'loss': loss.item()}
-            entry['val'] = validation_loss(ema, held_out, window, cfg)
-            bar.set_postfix(loss=f'{loss.item():.4f}', val=f'{entry["val"]:.4f}')
+            val = validation_loss(ema, held_out, window, cfg)
+            run.log({'step': n, 'loss': loss.item(), 'val': val}, loss=f'{loss.item():.4f}', val=f'{val:.4f}')
+        elif n % 50 == 0 or n == cfg.steps:
+            run.log({'step': n, 'loss': loss.item()}, loss=f'{loss.item():.4f}')
         elif n % 10 == 0:
-            bar.set_postfix(loss=f'{loss.item():.4f}')
-        if entry:
-            state['history'].append(entry)
-        if n % cfg.checkpoint_every == 0 or n == cfg.steps:
-            save_policy(out, ema, half=True)
-            save_policy(run, model)
-            save_policy(run / 'ema', ema)
-            checkpoint.save_optimizer(run, opt)
-            state['rng'] = {'numpy': rng.bit_generator.state,
-                            'torch': base64.b64encode(bytes(gen.get_state().tolist())).decode()}
-            checkpoint.save_run_state(run / STATE, state)
-            plot_losses(state['history'], run / 'loss.png')
-    rate = (state['step'] - first) / max(time.monotonic() - start, 1e-9)
-    vals = [h['val'] for h in state['history'] if 'val' in h]
-    return {'step': state['step'], 'loss': state['history'][-1]['loss'] if state['history'] else None,
-            'val': vals[-1] if vals else None, 'steps_per_s': round(rate, 2),
+            run.show(loss=f'{loss.item():.4f}')
+    vals = [h['val'] for h in run.history if 'val' in h]
+    return {'step': run.step, 'loss': run.history[-1]['loss'] if run.history else None,
+            'val': vals[-1] if vals else None, 'steps_per_s': round(run.steps_per_s, 2),
             'demos': len(demos.frames), 'held_out': len(held_out.frames) if held_out else 0}
 
 

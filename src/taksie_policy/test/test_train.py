@@ -5,6 +5,8 @@ import pytest
 import torch
 from safetensors.torch import load_file
 
+from taksie_learning.checkpoint import CheckpointError
+
 from taksie_policy.data import WindowConfig
 from taksie_policy.model import PolicyConfig, load_policy
 from taksie_policy.train import Demos, TrainConfig, learning_rate, train
@@ -42,7 +44,7 @@ def test_trains_keeps_ema_and_statistics_and_resumes(tmp_path):
     more = train(demos(3, 0), demos(1, 1), TrainConfig(**{**cfg.__dict__, 'steps': 9}), pcfg, window,
                  tmp_path, progress=False)
     assert more['step'] == 9
-    with pytest.raises(Exception, match='windows'):
+    with pytest.raises(CheckpointError, match="window field 'k_max'"):
         train(demos(3, 0), None, TrainConfig(**{**cfg.__dict__, 'steps': 12}), pcfg,
               WindowConfig(k_min=2, k_max=4), tmp_path, progress=False)
 
