@@ -134,121 +134,154 @@ def _pushable(state: SceneState, sign: int):
     return accept
 
 
+def _drawer(sc: _Scene, task: str, rng) -> np.ndarray:
+    s = sc.state
+    if task == 'open_drawer':
+        if s.drawer > 0.035:
+            sc.set_drawer(uniform(rng, 0.0, 0.03))
+        return vec(*assets.handle_position('drawer', s.drawer))
+    if not CLOSE_FROM[0] <= s.drawer <= CLOSE_FROM[1]:
+        sc.set_drawer(uniform(rng, *CLOSE_FROM))
+    return vec(assets.DESK_X[0], 0.2, 0.0)
+
+
+def _slider(sc: _Scene, task: str, rng) -> np.ndarray:
+    s, left = sc.state, task.endswith('left')
+    if left and s.slider > 0.11:
+        s.slider = uniform(rng, 0.0, 0.10)
+    if not left and s.slider < 0.19:
+        s.slider = uniform(rng, 0.20, 0.30)
+    h = assets.handle_position('slider', s.slider)
+    y_end = h[1] + (0.23 if left else -0.23)
+    sc.clear((), (((0.50, 0.64), (min(h[1], y_end) - 0.12, max(h[1], y_end) + 0.12)),))
+    return vec(*h)
+
+
+def _led(sc: _Scene, task: str, rng) -> np.ndarray:
+    sc.state.led = 0 if task == 'turn_on_led' else 1
+    return vec(*assets.handle_position('button', 0.0))
+
+
+def _lightbulb(sc: _Scene, task: str, rng) -> np.ndarray:
+    s, on = sc.state, task == 'turn_on_lightbulb'
+    if on and s.switch > 0.03:
+        s.switch = uniform(rng, 0.005, 0.025)
+    if not on and s.switch < 0.05:
+        s.switch = uniform(rng, 0.055, 0.075)
+    s.lightbulb = int(s.switch > SWITCH_ON)
+    sc.clear((), (((0.40, 0.56), (0.26, 0.55)),))
+    return vec(*assets.handle_position('switch', s.switch))
+
+
+def _place(sc: _Scene, task: str, rng) -> np.ndarray:
+    """place_in_slider, place_in_drawer, stack_block: the block(s) to carry on the desk top."""
+    if task == 'place_in_drawer':
+        if sc.state.drawer < 0.17:
+            sc.set_drawer(uniform(rng, 0.17, 0.235))
+        sc.evict('drawer', ((0.0, DRAWER_X[1] + 0.08), (-0.1, 0.3)))  # the exposed part
+    if task == 'place_in_slider':
+        (x0, x1), (y0, y1) = TRAY_SPOT
+        sc.evict('slider', ((0.5, 0.9), (y0 - 0.09, y1 + 0.09)))
+    need = 2 if task == 'stack_block' else 1
+    table = [n for n in BLOCKS if sc.surface[n] == 'table']
+    rest = [n for n in BLOCKS if n not in table]
+    chosen = [str(n) for n in rng.permutation(table)][:need]
+    chosen += [str(n) for n in rng.permutation(rest)][:need - len(chosen)]
+    near = {'place_in_drawer': ((0.45, 0.50), (-0.05, 0.25)),
+            'place_in_slider': ((0.45, 0.53), (-0.28, -0.02))}.get(task)
+    try:
+        sc.put(chosen[0], 'table', region=near, clearance=0.115, accept=sc.graspable())
+    except Infeasible:  # no room there: anywhere on the desk top
+        sc.put(chosen[0], 'table', clearance=0.115, accept=sc.graspable())
+    if need == 2:  # the lower block within reach of a short carry
+        a = sc.blocks[chosen[0]].pos[:2]
+        sc.put(chosen[1], 'table', clearance=0.115, accept=lambda b: np.linalg.norm(
+            b.pos[:2] - a) < 0.2 and can_grasp(sc.state, b.pos, b.yaw))
+    return np.mean([sc.blocks[n].pos for n in chosen], axis=0)
+
+
+def _unstack(sc: _Scene, task: str, rng) -> np.ndarray:
+    bottom, top = [str(n) for n in rng.permutation(BLOCKS)[:2]]
+    sc.put(bottom, 'table', region=((0.46, 0.56), (-0.2, 0.2)), clearance=0.13,
+           accept=sc.graspable(dz=assets.BLOCK_SIZE))
+    b = sc.blocks[bottom]
+    pos = b.pos + vec(uniform(rng, -0.004, 0.004), uniform(rng, -0.004, 0.004), assets.BLOCK_SIZE + DROP)
+    sc.surface[top] = 'stacked'
+    sc.blocks[top] = BlockState(pos, _quat(b.yaw + uniform(rng, -0.3, 0.3)), frozenset({bottom}))
+    sc.blocks[bottom] = replace(b, contacts=frozenset({'table', top}))
+    return pos
+
+
+def _push_into_drawer(sc: _Scene, task: str, rng) -> np.ndarray:
+    if sc.state.drawer < 0.16:
+        sc.set_drawer(uniform(rng, 0.16, 0.235))
+    name = str(rng.choice(BLOCKS))
+    y = uniform(rng, *DRAWER_PUSH_Y)
+    sc.evict('drawer', ((0.0, assets.DESK_X[0]), (y - 0.10, y + 0.10)))  # where it will land
+    sc.blocks.pop(name, None)
+    sc.put(name, 'table', region=((0.435, 0.50), (y, y)), clearance=0.0, accept=lambda b: push_fits(
+        sc.state, *drawer_push_line(b, 0.0, gap=0.02), 0.0, 0.012))
+    sc.clear((name,), (((assets.DESK_X[0] - 0.1, 0.63), (y - 0.11, y + 0.11)),))
+    return sc.blocks[name].pos
+
+
+def _push(sc: _Scene, name: str, sign: int) -> None:
+    """The block in the middle of the desk with a free lane on the side it goes to."""
+    region = ((0.46, 0.56), (-0.25, 0.09) if sign > 0 else (-0.09, 0.25))
+    for n in BLOCKS:  # the others out of the way first
+        if n != name and sc.surface[n] == 'table':
+            sc.blocks.pop(n)
+    sc.put(name, 'table', region=region, clearance=0.0, accept=_pushable(sc.state, sign))
+    xy = sc.blocks[name].pos[:2]
+    lane = ((xy[0] - 0.09, xy[0] + 0.09),
+            (xy[1] - 0.11, xy[1] + 0.26) if sign > 0 else (xy[1] - 0.26, xy[1] + 0.11))
+    for n in BLOCKS:
+        if n != name and sc.surface[n] == 'table':
+            sc.put(n, 'table', keepout=(_grow(lane, HALF),))
+
+
+def _block(sc: _Scene, task: str, rng) -> np.ndarray:
+    """lift_<block>_<surface>, push_<block>_<side>, rotate_<block>_<side>."""
+    s = sc.state
+    kind, name = task.split('_')[:2]
+    surface = task.rsplit('_', 1)[1] if kind == 'lift' else 'table'
+    sign = 1 if task.endswith('left') else -1
+    if kind == 'lift' and surface == 'drawer':
+        if s.drawer < 0.18:
+            sc.set_drawer(uniform(rng, 0.18, 0.235))
+        x_lo = max(assets.DESK_X[0] - s.drawer + 0.035, DRAWER_X[0])
+        sc.evict('drawer', ((0.0, DRAWER_X[1] + 0.11), (-0.1, 0.3)), keep=(name,))
+        sc.put(name, 'drawer', region=((x_lo, DRAWER_X[1]), DRAWER_Y), clearance=0.11,
+               accept=sc.graspable(dz=DRAWER_GRASP_DZ[0]))
+    elif kind == 'lift' and surface == 'slider':
+        sc.put(name, 'slider', clearance=0.0, accept=sc.graspable())
+        y = sc.blocks[name].pos[1]
+        sc.evict('slider', ((0.5, 0.9), (y - 0.13, y + 0.13)), keep=(name,))
+    elif kind == 'push':
+        _push(sc, name, sign)
+    elif kind == 'rotate':
+        sc.put(name, 'table', clearance=0.12,
+               accept=sc.graspable(sweep=turn_sweep(sign * math.radians(105)), up=0.014))
+    else:  # lift from the table
+        sc.put(name, 'table', clearance=0.12, accept=sc.graspable())
+    return sc.blocks[name].pos.copy()
+
+
+# task -> its arranger (which returns the point the arm starts near); the other tasks are _block's
+ARRANGERS = {'open_drawer': _drawer, 'close_drawer': _drawer,
+             'move_slider_left': _slider, 'move_slider_right': _slider,
+             'turn_on_led': _led, 'turn_off_led': _led,
+             'turn_on_lightbulb': _lightbulb, 'turn_off_lightbulb': _lightbulb,
+             'place_in_slider': _place, 'place_in_drawer': _place, 'stack_block': _place,
+             'unstack_block': _unstack, 'push_into_drawer': _push_into_drawer}
+
+
 def arrange_scene(task: str, state: SceneState, rng) -> SceneState:
     """A start scene for `task` made from `state` (raises Infeasible)."""
     state = replace(state, blocks={n: BlockState(b.pos.copy(), b.quat.copy(), b.contacts)
                                    for n, b in state.blocks.items()})
     sc = _Scene(state, rng)
-    s = sc.state
-    if task == 'open_drawer':
-        if s.drawer > 0.035:
-            sc.set_drawer(uniform(rng, 0.0, 0.03))
-        focus = vec(*assets.handle_position('drawer', s.drawer))
-    elif task == 'close_drawer':
-        if not CLOSE_FROM[0] <= s.drawer <= CLOSE_FROM[1]:
-            sc.set_drawer(uniform(rng, *CLOSE_FROM))
-        focus = vec(assets.DESK_X[0], 0.2, 0.0)
-    elif task in ('move_slider_left', 'move_slider_right'):
-        left = task.endswith('left')
-        if left and s.slider > 0.11:
-            s.slider = uniform(rng, 0.0, 0.10)
-        if not left and s.slider < 0.19:
-            s.slider = uniform(rng, 0.20, 0.30)
-        h = assets.handle_position('slider', s.slider)
-        y_end = h[1] + (0.23 if left else -0.23)
-        sc.clear((), (((0.50, 0.64), (min(h[1], y_end) - 0.12, max(h[1], y_end) + 0.12)),))
-        focus = vec(*h)
-    elif task in ('turn_on_led', 'turn_off_led'):
-        s.led = 0 if task == 'turn_on_led' else 1
-        focus = vec(*assets.handle_position('button', 0.0))
-    elif task in ('turn_on_lightbulb', 'turn_off_lightbulb'):
-        on = task == 'turn_on_lightbulb'
-        if on and s.switch > 0.03:
-            s.switch = uniform(rng, 0.005, 0.025)
-        if not on and s.switch < 0.05:
-            s.switch = uniform(rng, 0.055, 0.075)
-        s.lightbulb = int(s.switch > SWITCH_ON)
-        sc.clear((), (((0.40, 0.56), (0.26, 0.55)),))
-        focus = vec(*assets.handle_position('switch', s.switch))
-    elif task in ('place_in_slider', 'place_in_drawer', 'stack_block'):
-        if task == 'place_in_drawer':
-            if s.drawer < 0.17:
-                sc.set_drawer(uniform(rng, 0.17, 0.235))
-            sc.evict('drawer', ((0.0, DRAWER_X[1] + 0.08), (-0.1, 0.3)))  # the exposed part
-        if task == 'place_in_slider':
-            (x0, x1), (y0, y1) = TRAY_SPOT
-            sc.evict('slider', ((0.5, 0.9), (y0 - 0.09, y1 + 0.09)))
-        need = 2 if task == 'stack_block' else 1
-        table = [n for n in BLOCKS if sc.surface[n] == 'table']
-        rest = [n for n in BLOCKS if n not in table]
-        chosen = [str(n) for n in rng.permutation(table)][:need]
-        chosen += [str(n) for n in rng.permutation(rest)][:need - len(chosen)]
-        near = {'place_in_drawer': ((0.45, 0.50), (-0.05, 0.25)),
-                'place_in_slider': ((0.45, 0.53), (-0.28, -0.02))}.get(task)
-        try:
-            sc.put(chosen[0], 'table', region=near, clearance=0.115, accept=sc.graspable())
-        except Infeasible:  # no room there: anywhere on the desk top
-            sc.put(chosen[0], 'table', clearance=0.115, accept=sc.graspable())
-        if need == 2:  # the lower block within reach of a short carry
-            a = sc.blocks[chosen[0]].pos[:2]
-            sc.put(chosen[1], 'table', clearance=0.115, accept=lambda b: np.linalg.norm(
-                b.pos[:2] - a) < 0.2 and can_grasp(sc.state, b.pos, b.yaw))
-        focus = np.mean([sc.blocks[n].pos for n in chosen], axis=0)
-    elif task == 'unstack_block':
-        bottom, top = [str(n) for n in rng.permutation(BLOCKS)[:2]]
-        sc.put(bottom, 'table', region=((0.46, 0.56), (-0.2, 0.2)), clearance=0.13,
-               accept=sc.graspable(dz=assets.BLOCK_SIZE))
-        b = sc.blocks[bottom]
-        pos = b.pos + vec(uniform(rng, -0.004, 0.004), uniform(rng, -0.004, 0.004), assets.BLOCK_SIZE + DROP)
-        sc.surface[top] = 'stacked'
-        sc.blocks[top] = BlockState(pos, _quat(b.yaw + uniform(rng, -0.3, 0.3)), frozenset({bottom}))
-        sc.blocks[bottom] = replace(b, contacts=frozenset({'table', top}))
-        focus = pos
-    elif task == 'push_into_drawer':
-        if s.drawer < 0.16:
-            sc.set_drawer(uniform(rng, 0.16, 0.235))
-        name = str(rng.choice(BLOCKS))
-        y = uniform(rng, *DRAWER_PUSH_Y)
-        sc.evict('drawer', ((0.0, assets.DESK_X[0]), (y - 0.10, y + 0.10)))  # where it will land
-        sc.blocks.pop(name, None)
-        sc.put(name, 'table', region=((0.435, 0.50), (y, y)), clearance=0.0, accept=lambda b: push_fits(
-            sc.state, *drawer_push_line(b, 0.0, gap=0.02), 0.0, 0.012))
-        sc.clear((name,), (((assets.DESK_X[0] - 0.1, 0.63), (y - 0.11, y + 0.11)),))
-        focus = sc.blocks[name].pos
-    else:
-        kind, name = task.split('_')[:2]
-        surface = task.rsplit('_', 1)[1] if kind == 'lift' else 'table'
-        if kind == 'lift' and surface == 'drawer':
-            if s.drawer < 0.18:
-                sc.set_drawer(uniform(rng, 0.18, 0.235))
-            x_lo = max(assets.DESK_X[0] - s.drawer + 0.035, DRAWER_X[0])
-            sc.evict('drawer', ((0.0, DRAWER_X[1] + 0.11), (-0.1, 0.3)), keep=(name,))
-            sc.put(name, 'drawer', region=((x_lo, DRAWER_X[1]), DRAWER_Y), clearance=0.11,
-                   accept=sc.graspable(dz=DRAWER_GRASP_DZ[0]))
-        elif kind == 'lift' and surface == 'slider':
-            sc.put(name, 'slider', clearance=0.0, accept=sc.graspable())
-            y = sc.blocks[name].pos[1]
-            sc.evict('slider', ((0.5, 0.9), (y - 0.13, y + 0.13)), keep=(name,))
-        elif kind == 'push':
-            sign = 1 if task.endswith('left') else -1
-            region = ((0.46, 0.56), (-0.25, 0.09) if sign > 0 else (-0.09, 0.25))
-            for n in BLOCKS:  # the others out of the way first
-                if n != name and sc.surface[n] == 'table':
-                    sc.blocks.pop(n)
-            sc.put(name, 'table', region=region, clearance=0.0, accept=_pushable(s, sign))
-            xy = sc.blocks[name].pos[:2]
-            lane = ((xy[0] - 0.09, xy[0] + 0.09),
-                    (xy[1] - 0.11, xy[1] + 0.26) if sign > 0 else (xy[1] - 0.26, xy[1] + 0.11))
-            for n in BLOCKS:
-                if n != name and sc.surface[n] == 'table':
-                    sc.put(n, 'table', keepout=(_grow(lane, HALF),))
-        elif kind == 'rotate':
-            sign = 1 if task.endswith('left') else -1
-            sc.put(name, 'table', clearance=0.12,
-                   accept=sc.graspable(sweep=turn_sweep(sign * math.radians(105)), up=0.014))
-        else:  # lift from the table
-            sc.put(name, 'table', clearance=0.12, accept=sc.graspable())
-        focus = sc.blocks[name].pos.copy()
+    focus = ARRANGERS.get(task, _block)(sc, task, rng)
     out = sc.scene()
     pushes = tasks.get(task).closed_hand
     gripper = (CLOSED if pushes and rng.random() < 0.5  # as a push before left it
