@@ -116,46 +116,66 @@ def main(argv=None) -> int:
     for name, images in made.items():
         rows[name] = {'m_distance': mean_ci(cosine_distance(encoder.embed(images), truth_emb)),
                       'psnr_db': mean_ci(psnr(images, truth))}
-
-    # latency of one subgoal at the node's defaults (the planner the node runs)
-    planner = SubgoalPlanner(model, encoder, text, SamplingConfig(steps=args.steps))
-    planner.begin(held_out[0].instruction)
-    times = []
-    for k in range(6):
-        start = time.perf_counter()
-        planner.next(held_out[0].frames[min(k, len(held_out[0]) - 1)])
-        times.append(time.perf_counter() - start)
-    latency = {'median_s': statistics.median(times[1:]), 'max_s': max(times[1:]), 'runs': len(times) - 1,
-               'threads': torch.get_num_threads()}
-
-    # left / right from the same frames: distance between the two commands' subgoals vs two seeds
-    lr_rows, lr_images = [], []
-    for ep in held_out[:4]:
-        frame = ep.frames[0]
-        for left, right in LEFT_RIGHT:
-            outs = []
-            for command, seed in ((left, 0), (right, 0), (left, 1)):
-                p = SubgoalPlanner(model, encoder, text, SamplingConfig(steps=args.steps, seed=seed))
-                p.begin(command)
-                outs.append(p.next(frame).image)
-            emb = encoder.embed(np.stack(outs))
-            lr_rows.append({'left_vs_right': float(cosine_distance(emb[0], emb[1])),
-                            'left_seed0_vs_seed1': float(cosine_distance(emb[0], emb[2]))})
-            if len(lr_images) < 4:
-                small = resize_frames(frame[None], model.config.image_size)[0]
-                lr_images.append([label(small, 'current', 3), label(outs[0], left.split()[-1], 3),
-                                  label(outs[1], right.split()[-1], 3)])
-    lr = {'pairs': len(lr_rows),
-          'left_vs_right': mean_ci([r['left_vs_right'] for r in lr_rows]),
-          'same_command_other_seed': mean_ci([r['left_seed0_vs_seed1'] for r in lr_rows]),
-          'commands': [list(c) for c in LEFT_RIGHT]}
+    latency = subgoal_latency(SubgoalPlanner(model, encoder, text, SamplingConfig(steps=args.steps)), held_out[0])
+    lr, lr_images = left_right(model, encoder, text, held_out, args.steps)
 
     args.out.mkdir(parents=True, exist_ok=True)
     result = {'held_out_demos': len(held_out), 'pairs': len(pairs), 'steps': args.steps,
               'generator': str(args.generator), 'baseline': str(args.baseline) if args.baseline else None,
               'methods': rows, 'latency': latency, 'left_right': lr}
     (args.out / 'quality.json').write_text(json.dumps(result, indent=1) + '\n')
-    lines = [f'Held-out demos: {len(held_out)}, keyframe pairs: {len(pairs)}, {args.steps} DDIM steps.', '',
+    lines = report_lines(result)
+    (args.out / 'quality.md').write_text('\n'.join(lines) + '\n')
+    tasks = [held_out[p.episode].metadata.get('task', held_out[p.episode].instruction) for p in pairs]
+    Image.fromarray(grid(current, made, truth, tasks)).save(args.out / 'grid.png')
+    Image.fromarray(np.concatenate([np.concatenate(r, axis=1) for r in lr_images], axis=0)).save(
+        args.out / 'left_right.png')
+    print('\n'.join(lines))
+    return 0
+
+
+def subgoal_latency(planner: SubgoalPlanner, ep, runs: int = 5) -> dict:
+    """Seconds for one subgoal from the planner the node runs (the first, warm-up call not counted)."""
+    planner.begin(ep.instruction)
+    times = []
+    for k in range(runs + 1):
+        start = time.perf_counter()
+        planner.next(ep.frames[min(k, len(ep) - 1)])
+        times.append(time.perf_counter() - start)
+    return {'median_s': statistics.median(times[1:]), 'max_s': max(times[1:]), 'runs': runs,
+            'threads': torch.get_num_threads()}
+
+
+def left_right(model, encoder, text, held_out: list, steps: int) -> tuple[dict, list]:
+    """Left and right subgoals from the same frames: M distance between the two commands'
+    subgoals against that between two seeds of one command; and up to 4 rows of labelled images."""
+    rows, images = [], []
+    for ep in held_out[:4]:
+        frame = ep.frames[0]
+        for left, right in LEFT_RIGHT:
+            outs = []
+            for command, seed in ((left, 0), (right, 0), (left, 1)):
+                planner = SubgoalPlanner(model, encoder, text, SamplingConfig(steps=steps, seed=seed))
+                planner.begin(command)
+                outs.append(planner.next(frame).image)
+            emb = encoder.embed(np.stack(outs))
+            rows.append({'left_vs_right': float(cosine_distance(emb[0], emb[1])),
+                         'left_seed0_vs_seed1': float(cosine_distance(emb[0], emb[2]))})
+            if len(images) < 4:
+                small = resize_frames(frame[None], model.config.image_size)[0]
+                images.append([label(small, 'current', 3), label(outs[0], left.split()[-1], 3),
+                               label(outs[1], right.split()[-1], 3)])
+    summary = {'pairs': len(rows), 'left_vs_right': mean_ci([r['left_vs_right'] for r in rows]),
+               'same_command_other_seed': mean_ci([r['left_seed0_vs_seed1'] for r in rows]),
+               'commands': [list(c) for c in LEFT_RIGHT]}
+    return summary, images
+
+
+def report_lines(result: dict) -> list:
+    """quality.md's lines from quality.json's content."""
+    rows, latency, lr = result['methods'], result['latency'], result['left_right']
+    lines = [f'Held-out demos: {result["held_out_demos"]}, keyframe pairs: {result["pairs"]}, '
+             f'{result["steps"]} DDIM steps.', '',
              table(['subgoal', 'M cosine distance to truth (lower is better)', 'PSNR to truth (dB)'],
                    [[name, f'{r["m_distance"]["mean"]:.3f} ± {r["m_distance"]["ci95"]:.3f}',
                      f'{r["psnr_db"]["mean"]:.2f} ± {r["psnr_db"]["ci95"]:.2f}'] for name, r in rows.items()])]
@@ -165,25 +185,22 @@ def main(argv=None) -> int:
               f'{lr["left_vs_right"]["mean"]:.3f} ± {lr["left_vs_right"]["ci95"]:.3f}; same command, '
               f'another seed: {lr["same_command_other_seed"]["mean"]:.3f} ± '
               f'{lr["same_command_other_seed"]["ci95"]:.3f}.']
-    (args.out / 'quality.md').write_text('\n'.join(lines) + '\n')
+    return lines
 
-    # grid: one row per task (first pair of each held-out task), up to 8 rows
-    seen, rows_img = set(), []
+
+def grid(current: np.ndarray, made: dict, truth: np.ndarray, tasks: list, rows: int = 8) -> np.ndarray:
+    """One row per task (its first pair), up to ``rows``: current | each method but the copy | truth."""
+    seen, out = set(), []
     names = list(made)
-    for i, p in enumerate(pairs):
-        task = held_out[p.episode].metadata.get('task', held_out[p.episode].instruction)
-        if task in seen or len(rows_img) >= 8:
+    for i, task in enumerate(tasks):
+        if task in seen or len(out) >= rows:
             continue
         seen.add(task)
         cells = [label(current[i], task[:18], 3)]
         cells += [label(made[n][i], n.split()[0], 3) for n in names[1:]]
         cells.append(label(truth[i], 'truth', 3))
-        rows_img.append(np.concatenate(cells, axis=1))
-    Image.fromarray(np.concatenate(rows_img, axis=0)).save(args.out / 'grid.png')
-    Image.fromarray(np.concatenate([np.concatenate(r, axis=1) for r in lr_images], axis=0)).save(
-        args.out / 'left_right.png')
-    print('\n'.join(lines))
-    return 0
+        out.append(np.concatenate(cells, axis=1))
+    return np.concatenate(out, axis=0)
 
 
 if __name__ == '__main__':
