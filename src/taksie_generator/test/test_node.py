@@ -1,6 +1,9 @@
 """The generator's run-time planner (ROS-free) and its node over real rclpy / Fast DDS."""
 import json
+import signal
+import subprocess
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -24,6 +27,7 @@ from taksie_ros import convert
 
 from conftest import TINY
 
+ROOT = Path(__file__).resolve().parents[3]
 FRAME = np.random.default_rng(0).integers(0, 256, (48, 64, 3), dtype=np.uint8)
 
 
@@ -168,3 +172,38 @@ def test_node_with_a_missing_checkpoint_names_it(tmp_path):
 
 
 
+
+
+def test_node_stops_on_sigint_within_two_seconds_after_a_command(checkpoints):
+    """Ctrl-C reaches a node that took a command and frames: it exits 0 within 2 s (the graph runner
+    waits 10 s before SIGKILL)."""
+    proc = subprocess.Popen([str(ROOT / 'tools' / 'ros2run'), 'taksie_generator', 'node', '--ros-args',
+                             '-p', f'checkpoint:={checkpoints / "generator"}',
+                             '-p', f'encoder:={checkpoints / "encoder"}', '-p', 'steps:=50'],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    ctx = Context()
+    rclpy.init(context=ctx)
+    probe = Node('probe', context=ctx)
+    try:
+        latched = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        camera = probe.create_publisher(Image, '/camera/color/image_raw',
+                                        QoSProfile(depth=5, reliability=ReliabilityPolicy.BEST_EFFORT))
+        probe.create_publisher(String, '/taksie/command', latched).publish(String(data='open the drawer'))
+        lines = []
+        for line in proc.stdout:  # up, then the command taken: from then on it samples
+            lines.append(line)
+            if 'open the drawer' in line:
+                break
+            camera.publish(convert.rgb_to_image(FRAME, time.time(), 'camera'))
+        camera.publish(convert.rgb_to_image(FRAME, time.time(), 'camera'))
+        time.sleep(0.5)
+        start = time.monotonic()
+        proc.send_signal(signal.SIGINT)
+        proc.wait(timeout=30)
+        took = time.monotonic() - start
+    finally:
+        proc.kill()
+        probe.destroy_node()
+        rclpy.shutdown(context=ctx)
+    assert proc.returncode == 0, ''.join(lines)[-2000:]
+    assert took < 2.0, f'{took:.2f} s from SIGINT to exit'
