@@ -36,7 +36,7 @@ from taksie_common import contract
 from taksie_common.bags import BagError, open_bag
 from taksie_common.contract import Reliability
 from taksie_ros.qos import profile
-from taksie_ros.runtime import UnknownMessageType, float_param, message_class, text_param
+from taksie_ros.runtime import UnknownMessageType, declare_parameters, float_param, message_class, text_param
 
 from .replay_core import TopicPlan, play, plan_topics
 
@@ -75,10 +75,7 @@ class ReplayNode(Node):
         self._stop = threading.Event()
         self.bag = None
         try:
-            for name, (default, descriptor) in PARAMETERS.items():
-                self.declare_parameter(name, default, descriptor)
-            p = {name: self.get_parameter_or(name, Parameter(name, value=[])).value
-                 for name in PARAMETERS}
+            p = declare_parameters(self, PARAMETERS)
             self.rate = p['rate']
             self.loop = p['loop']
             if not p['bag']:

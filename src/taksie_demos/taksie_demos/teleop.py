@@ -14,7 +14,7 @@ from taksie_common import contract as c
 from taksie_common import messages
 from taksie_ros import convert
 from taksie_ros.qos import profile
-from taksie_ros.runtime import float_param, spin
+from taksie_ros.runtime import declare_parameters, float_param, spin
 
 from .teleop_core import Teleop, TeleopConfig, TeleopError
 
@@ -42,9 +42,7 @@ PARAMETERS = {
 class TeleopNode(Node):
     def __init__(self, **kwargs):
         super().__init__('teleop', **kwargs)
-        for name, (default, descriptor) in PARAMETERS.items():
-            self.declare_parameter(name, default, descriptor)
-        p = {name: self.get_parameter(name).value for name in PARAMETERS}
+        p = declare_parameters(self, PARAMETERS)
         self.core = Teleop(TeleopConfig(**{k: v for k, v in p.items() if k != 'rate'}))
         self.pub_twist = self.create_publisher(TwistStamped, c.SERVO_TWIST.topic, profile(c.SERVO_TWIST))
         self.pub_gripper = self.create_publisher(Float64, c.GRIPPER_WIDTH.topic, profile(c.GRIPPER_WIDTH))

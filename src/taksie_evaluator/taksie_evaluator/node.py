@@ -19,7 +19,7 @@ from taksie_common import messages
 from taksie_learning import representation
 from taksie_learning.representation import EncoderConfig
 from taksie_ros.qos import profile
-from taksie_ros.runtime import float_param, int_param, spin, text_param
+from taksie_ros.runtime import declare_parameters, float_param, int_param, spin, text_param
 
 from .core import EvaluatorConfig, ProgressEvaluator
 
@@ -44,9 +44,7 @@ def _build_encoder(p: dict):
 class EvaluatorNode(Node):
     def __init__(self, **kwargs):
         super().__init__('evaluator', **kwargs)
-        for name, (default, descriptor) in PARAMETERS.items():
-            self.declare_parameter(name, default, descriptor)
-        p = {name: self.get_parameter(name).value for name in PARAMETERS}
+        p = declare_parameters(self, PARAMETERS)
         self.core = ProgressEvaluator(_build_encoder(p), EvaluatorConfig(
             delta=p['delta'], lam=p['lambda'], control_rate=p['control_rate']))
         self.pub_progress = self.create_publisher(Float32, c.PROGRESS.topic, profile(c.PROGRESS))

@@ -28,7 +28,7 @@ from taksie_common import messages
 from taksie_learning import representation
 from taksie_ros import convert
 from taksie_ros.qos import profile
-from taksie_ros.runtime import float_param, int_param, spin, text_param
+from taksie_ros.runtime import declare_parameters, float_param, int_param, spin, text_param
 
 from .core import SamplingConfig, SubgoalPlanner, text_encoder_for
 from .model import load_generator
@@ -62,9 +62,7 @@ class _Job:
 class GeneratorNode(Node):
     def __init__(self, **kwargs):
         super().__init__('generator', **kwargs)
-        for name, (default, descriptor) in PARAMETERS.items():
-            self.declare_parameter(name, default, descriptor)
-        p = {name: self.get_parameter(name).value for name in PARAMETERS}
+        p = declare_parameters(self, PARAMETERS)
         if p['threads']:
             torch.set_num_threads(p['threads'])
         model = load_generator(p['checkpoint'])

@@ -31,7 +31,7 @@ from taksie_common import contract as c
 from taksie_common import fr3, geometry, messages
 from taksie_ros import convert
 from taksie_ros.qos import profile
-from taksie_ros.runtime import float_param, int_param, spin, text_param
+from taksie_ros.runtime import declare_parameters, float_param, int_param, spin, text_param
 
 from .core import EXECUTION, EXECUTIONS, GRIPPER_SAMPLES, NOISE, PolicyRunner, PolicyStep, SafetyConfig, UnsafeAction
 from .model import load_policy
@@ -63,9 +63,7 @@ PARAMETERS = {
 class PolicyNode(Node):
     def __init__(self, **kwargs):
         super().__init__('policy', **kwargs)
-        for name, (default, descriptor) in PARAMETERS.items():
-            self.declare_parameter(name, default, descriptor)
-        p = {name: self.get_parameter(name).value for name in PARAMETERS}
+        p = declare_parameters(self, PARAMETERS)
         if p['threads']:
             torch.set_num_threads(p['threads'])
         if p['command_mode'] not in ('pose', 'twist'):

@@ -1,10 +1,12 @@
-"""rclpy glue every node shares: parameter descriptors, message classes by name, the main loop."""
+"""rclpy glue every node shares: parameter descriptors and declaration, message classes by name,
+the main loop."""
 
 import importlib
 
 import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.executors import ExternalShutdownException
+from rclpy.parameter import Parameter
 
 
 class UnknownMessageType(LookupError):
@@ -23,6 +25,15 @@ def int_param(lo: int, hi: int, text: str, *, read_only: bool = False) -> Parame
 
 def text_param(text: str, *, read_only: bool = True, **kw) -> ParameterDescriptor:
     return ParameterDescriptor(description=text, read_only=read_only, **kw)
+
+
+def declare_parameters(node, parameters: dict) -> dict:
+    """Declares every ``name: (default, descriptor)`` of ``parameters`` on ``node`` (a default may
+    be a ``Parameter.Type``: declared by type alone); returns their values by name, overrides
+    applied."""
+    for name, (default, descriptor) in parameters.items():
+        node.declare_parameter(name, default, descriptor)
+    return {name: node.get_parameter_or(name, Parameter(name, value=[])).value for name in parameters}
 
 
 def message_class(msgtype: str):

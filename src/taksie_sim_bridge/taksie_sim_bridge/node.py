@@ -25,7 +25,7 @@ from taksie_common.scene_state import SceneState, SceneStateError
 from taksie_common.tasks import UnknownTaskError
 from taksie_ros import convert
 from taksie_ros.qos import profile
-from taksie_ros.runtime import float_param, int_param, spin, text_param
+from taksie_ros.runtime import declare_parameters, float_param, int_param, spin, text_param
 
 from .core import POSE_CONTROLS, Bridge, BridgeConfig, CommandRejected, Mode
 from .impedance import ImpedanceGains
@@ -95,9 +95,7 @@ PARAMETERS = {
 class SimBridgeNode(Node):
     def __init__(self, **kwargs):
         super().__init__('sim_bridge', **kwargs)
-        for name, (default, descriptor) in PARAMETERS.items():
-            self.declare_parameter(name, default, descriptor)
-        p = {name: self.get_parameter(name).value for name in PARAMETERS}
+        p = declare_parameters(self, PARAMETERS)
         self.params = p
         camera = CameraSpec(width=p['camera_width'], height=p['camera_height'],
                             fov_deg=p['camera_fov_deg'])
