@@ -15,7 +15,6 @@ A sample grid (current | generated | ground truth) is written to --out/samples e
 """
 
 import argparse
-import json
 import sys
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -30,7 +29,7 @@ from taksie_learning.checkpoint import CheckpointError
 from taksie_learning.cli import int_tuple
 from taksie_learning.images import resize_frames
 from taksie_learning.text import CLIPText, MiniLMText
-from taksie_learning.training import STATE_FILE, Run
+from taksie_learning.training import STATE_FILE, Run, finish
 
 from .data import all_frames, history_batch, keyframe_pairs
 from .model import (GeneratorConfig, build_generator, condition_dropout, images_to_tensor,
@@ -221,12 +220,8 @@ def main(argv=None) -> int:
     if args.interval < 0:
         ap.exit(1, f'train: error: --interval {args.interval} must be >= 0\n')
     data = prepare(train_eps, encoder, text, args.size, interval=args.interval)
-    try:
-        metrics = train(data, cfg, gcfg, args.out, null=null, init=args.init, progress=not args.no_progress)
-    except CheckpointError as err:
-        ap.exit(1, f'train: error: {err}\n')
-    print(json.dumps(metrics))
-    return 0
+    return finish(ap, lambda: train(data, cfg, gcfg, args.out, null=null, init=args.init,
+                                    progress=not args.no_progress))
 
 
 if __name__ == '__main__':

@@ -103,3 +103,14 @@ class Run:
                 checkpoint.save_run_state(self.path, self.state)
         self.bar.close()
         self.steps_per_s = (self.step - first) / max(time.monotonic() - start, 1e-9)
+
+
+def finish(ap, training: Callable[[], Mapping[str, Any]]) -> int:
+    """A training command's end: runs ``training``, prints its metrics as one JSON line, and
+    exits 1 naming the problem when the run in --out cannot be resumed."""
+    try:
+        metrics = training()
+    except CheckpointError as err:
+        ap.exit(1, f'train: error: {err}\n')
+    print(json.dumps(metrics))
+    return 0

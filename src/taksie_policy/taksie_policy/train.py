@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import argparse
 import copy
-import json
 import math
 import sys
 from dataclasses import asdict, dataclass
@@ -29,7 +28,7 @@ from taksie_learning import checkpoint, episodes
 from taksie_learning.checkpoint import CheckpointError
 from taksie_learning.cli import DEVICES, int_tuple, resolve_device
 from taksie_learning.images import resize_frames
-from taksie_learning.training import STATE_FILE, Run
+from taksie_learning.training import STATE_FILE, Run, finish
 
 from .data import MOTION_STATE_DIM, STATE_DIM, WindowConfig, augment, chunks, extend, robot_state, sample_windows, tcp_motions
 from .model import (PolicyConfig, build_policy, diffusion_loss, images_to_input, load_policy,
@@ -296,12 +295,8 @@ def main(argv=None) -> int:
         text = MiniLMText()
     demos = collect(train_items, text)
     held_out = collect(val_items, text) if val_items else None
-    try:
-        metrics = train(demos, held_out, cfg, pcfg, window, args.out, progress=not args.no_progress, device=device)
-    except CheckpointError as err:
-        ap.exit(1, f'train: error: {err}\n')
-    print(json.dumps(metrics))
-    return 0
+    return finish(ap, lambda: train(demos, held_out, cfg, pcfg, window, args.out,
+                                    progress=not args.no_progress, device=device))
 
 
 if __name__ == '__main__':
