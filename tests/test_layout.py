@@ -114,3 +114,19 @@ def test_packages_import_only_lower_layers_and_no_private_names():
                            'taksie_bringup': {'taksie_demos': ['b.py:2 taksie_demos.operator',
                                                                'b.py:2 taksie_demos.operator._plan']}})
     assert len(bad) == 2 and 'layer 0' in bad[0] and 'private' in bad[1]
+
+
+def test_no_module_over_500_lines_and_no_function_over_80():
+    """The sizes at which a module or a function stops being read in one go (tests aside)."""
+    import ast
+    too_long = []
+    for path in sorted(SRC.glob('*/*/*.py')) + sorted(SRC.glob('*/*/*/*.py')):
+        if '/test/' in str(path):
+            continue
+        text = path.read_text()
+        if len(text.splitlines()) > 500:
+            too_long.append(f'{path.relative_to(SRC)}: {len(text.splitlines())} lines')
+        for node in ast.walk(ast.parse(text)):
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)) and node.end_lineno - node.lineno >= 80:
+                too_long.append(f'{path.relative_to(SRC)}: {node.name}() {node.end_lineno - node.lineno + 1} lines')
+    assert not too_long, too_long
