@@ -57,7 +57,7 @@ def test_generator_trains_in_two_stages_on_the_sample_bags_and_resumes(tmp_path)
     assert json.loads(resumed.stdout.strip().splitlines()[-1])['step'] == 3
     wrong = ros2run('taksie_generator', 'train', *common, '--out', tmp_path / 's2', '--stage', '1',
                     '--steps', '4')
-    assert wrong.returncode == 1 and 'stage 2 run' in wrong.stderr
+    assert wrong.returncode == 1 and 'stage was 2 when the run started' in wrong.stderr
 
 
 def test_policy_trains_on_the_sample_bags_and_resumes(tmp_path):
