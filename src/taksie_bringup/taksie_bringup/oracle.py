@@ -6,7 +6,7 @@ rolled out in one process, to tell a vision problem from a data or control probl
 The observation is what a camera has to recover: the TCP pose, the gripper width, the 7 arm
 joints, the start scene (block poses, drawer, slider, switch, rebuilt from each demo's seed) and
 the task (one-hot; the start scene fixes where its goal is). The encoder is an MLP instead of the
-conv net; the head, the action chunks, the diffusion loss, the sampler, the chunk averaging and the
+conv net; the head, the action chunks, the loss (`--objective`), the sampler, the chunk averaging and the
 safety filter are the policy's own. If this reaches the goals where the image policy does not,
 the image encoder is the bottleneck; if it does not either, the data or the execution is.
 Writes --out/train_log.json and the rollouts as `sim_check` does (results.jsonl, summary.*).
@@ -29,7 +29,7 @@ from taksie_demos.operator import Style, arrange
 from taksie_learning import episodes
 from taksie_policy.core import EXECUTIONS, ChunkExecutor, Command, SafetyConfig, draw_chunk, gripper_state, safe_target
 from taksie_policy.data import chunks, extend
-from taksie_policy.model import (PolicyConfig, build_policy, diffusion_loss, inference_scheduler,
+from taksie_policy.model import (OBJECTIVES, PolicyConfig, action_loss, build_policy, inference_scheduler,
                                  training_scheduler)
 from taksie_sim_bridge.core import Bridge, BridgeConfig
 from taksie_sim_bridge.world import CameraSpec
@@ -82,9 +82,10 @@ def features(pos, quat, width, arm_q, scene: np.ndarray, task: str) -> np.ndarra
 class Oracle(nn.Module):
     """MLP encoder of the privileged observation + the policy's diffusion head."""
 
-    def __init__(self, chunk: int = 4, film: bool = False, blocks: int = 3) -> None:
+    def __init__(self, chunk: int = 4, film: bool = False, blocks: int = 3, objective: str = 'diffusion') -> None:
         super().__init__()
-        self.head = build_policy(PolicyConfig(image_size=16, channels=(8,), chunk=chunk, film=film, blocks=blocks))
+        self.head = build_policy(PolicyConfig(image_size=16, channels=(8,), chunk=chunk, film=film, blocks=blocks,
+                                              objective=objective))
         e = self.head.config.embed_dim
         self.encoder = nn.Sequential(nn.Linear(FEATURES, e), nn.SiLU(), nn.Linear(e, e), nn.SiLU(), nn.Linear(e, e))
         self.register_buffer('mean', torch.zeros(FEATURES))
@@ -122,7 +123,7 @@ def train(model: Oracle, x: np.ndarray, y: np.ndarray, steps: int, batch: int, s
     log = []
     for step in (bar := tqdm(range(steps), desc='oracle')):
         i = torch.as_tensor(rng.integers(len(x), size=batch))
-        loss = diffusion_loss(model.head, sched, model.encode(xt[i]), yt[i])
+        loss = action_loss(model.head, sched, model.encode(xt[i]), yt[i])
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
@@ -176,6 +177,7 @@ def main(argv=None) -> int:
     ap.add_argument('--film', action='store_true', help='the FiLM-conditioned head')
     ap.add_argument('--blocks', type=int, default=3, help='residual blocks of the head')
     ap.add_argument('--chunk', type=int, default=4, help='actions predicted per step')
+    ap.add_argument('--objective', choices=OBJECTIVES, default='diffusion', help='as train --objective')
     ap.add_argument('--execution', choices=EXECUTIONS, default='average', help='as sim_check --execution')
     ap.add_argument('--horizon', type=int, help='actions executed open-loop per chunk (default: all)')
     ap.add_argument('--out', type=Path, default=Path('out/oracle'))
@@ -189,7 +191,7 @@ def main(argv=None) -> int:
         ap.exit(1, f'oracle: error: {err}\n')
     if not train_eps or not test_eps:
         ap.exit(1, f'oracle: error: no demonstrations under {args.bags} or {args.demos}\n')
-    model = Oracle(chunk=args.chunk, film=args.film, blocks=args.blocks)
+    model = Oracle(chunk=args.chunk, film=args.film, blocks=args.blocks, objective=args.objective)
     x, y = dataset(train_eps, start_scenes(train_eps), model.head.config.chunk)
     log = train(model, x, y, args.steps, args.batch, args.seed)
     args.out.mkdir(parents=True, exist_ok=True)

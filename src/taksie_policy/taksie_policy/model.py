@@ -15,6 +15,9 @@ Shapes: ``B`` batch, ``S`` image size, ``C = chunk`` actions of ``A = 7`` number
 - Diffusion head: 3 residual MLP blocks of ``hidden`` units over (sinusoidal time embedding,
   observation embedding, noisy normalised action chunk) -> the noise of the chunk (DDPM training,
   DDIM sampling with diffusers' schedulers).
+- Objective (``objective``): ``'diffusion'`` as above, or ``'regression'``: the same network with a
+  zero chunk and time 0 as its input, trained by an L1 loss to output the normalised chunk itself
+  (ACT's deterministic chunk regression) and run in one forward pass.
 - Normalisation: motion dimensions and the robot state by the training set's mean / std, stored
   as buffers inside the checkpoint; the gripper command stays in {-1, +1}.
 """
@@ -38,6 +41,7 @@ from taksie_learning import checkpoint
 from .data import STATE_DIMS
 
 GOALS = ('image', 'language')
+OBJECTIVES = ('diffusion', 'regression')
 ACTION_DIM = 7
 
 
@@ -64,10 +68,13 @@ class PolicyConfig:
     time_dim: int = 64
     num_train_timesteps: int = 100
     inference_steps: int = 10
+    objective: str = 'diffusion'  # 'diffusion': DDPM noise loss, DDIM sampling; 'regression': L1 on the chunk
 
     def __post_init__(self) -> None:
         if self.goal not in GOALS:
             raise ValueError(f'goal: {self.goal!r} is not one of {GOALS}')
+        if self.objective not in OBJECTIVES:
+            raise ValueError(f'objective: {self.objective!r} is not one of {OBJECTIVES}')
         for name in ('image_size', 'groups', 'embed_dim', 'text_dim', 'chunk', 'hidden', 'blocks',
                      'time_dim', 'num_train_timesteps', 'inference_steps'):
             value = getattr(self, name)
@@ -142,8 +149,9 @@ def conv_encoder(c: PolicyConfig, in_channels: int, size: int) -> tuple[nn.Modul
 
 
 class DiffusionPolicy(nn.Module):
-    """``forward(noisy_chunk (B, C*A), t (B,), obs_embedding (B, E)) -> noise (B, C*A)``;
-    :meth:`encode` makes the observation embedding, :meth:`act` samples whole chunks."""
+    """``forward(noisy_chunk (B, C*A), t (B,), obs_embedding (B, E)) -> noise (B, C*A)`` (with the
+    regression objective: the normalised chunk, from a zero chunk at t = 0); :meth:`encode` makes
+    the observation embedding, :meth:`act` samples whole chunks."""
 
     def __init__(self, config: PolicyConfig) -> None:
         super().__init__()
@@ -245,13 +253,21 @@ class DiffusionPolicy(nn.Module):
             h = block(h, cond)
         return self.out(h)
 
+    def regress(self, obs: torch.Tensor) -> torch.Tensor:
+        """The regression objective's output: the normalised chunk ``(B, C*A)``."""
+        b = obs.shape[0]
+        return self(obs.new_zeros(b, self.config.chunk * ACTION_DIM), obs.new_zeros(b), obs)
+
     @torch.no_grad()
     def act(self, obs: torch.Tensor, *, generator: torch.Generator | None = None,
             scheduler: DDIMScheduler | None = None, noise: torch.Tensor | None = None) -> torch.Tensor:
         """Sample chunks ``(B, C, 7)`` in real units from observation embeddings ``(B, E)``;
         ``noise`` ``(B, C * 7)`` is the starting noise (default: drawn from ``generator``). DDIM
-        with eta 0 is deterministic given it."""
+        with eta 0 is deterministic given it. A regression model returns its one chunk for every
+        row, whatever the noise."""
         c = self.config
+        if c.objective == 'regression':
+            return self.denormalise(self.regress(obs).view(-1, c.chunk, ACTION_DIM))
         scheduler = scheduler or inference_scheduler(c)
         scheduler.set_timesteps(c.inference_steps)
         if noise is None:
@@ -286,10 +302,13 @@ def inference_scheduler(config: PolicyConfig) -> DDIMScheduler:
                          set_alpha_to_one=True, timestep_spacing='trailing')
 
 
-def diffusion_loss(model: DiffusionPolicy, scheduler: DDPMScheduler, obs: torch.Tensor,
-                   actions: torch.Tensor, *, generator: torch.Generator | None = None) -> torch.Tensor:
-    """Noise MSE on action chunks ``(B, C, 7)`` in real units (normalised inside)."""
+def action_loss(model: DiffusionPolicy, scheduler: DDPMScheduler, obs: torch.Tensor,
+                actions: torch.Tensor, *, generator: torch.Generator | None = None) -> torch.Tensor:
+    """The training loss on action chunks ``(B, C, 7)`` in real units (normalised inside): the
+    noise MSE for the diffusion objective, the chunk's L1 error for the regression one."""
     x0 = model.normalise(actions).flatten(1)
+    if model.config.objective == 'regression':
+        return F.l1_loss(model.regress(obs), x0)
     noise = torch.randn(x0.shape, generator=generator).to(x0)
     t = torch.randint(0, scheduler.config.num_train_timesteps, (x0.shape[0],), generator=generator).to(x0.device)
     return F.mse_loss(model(scheduler.add_noise(x0, noise, t), t, obs), noise)

@@ -6,7 +6,7 @@
 Windows of k in [k_min, k_max] steps with the goal at the window's end (the final state repeated
 k_delta times), the same crop and colour jitter on observation and goal, DDPM noise loss on
 action chunks, EMA weights (what --out holds: config.json + model.safetensors, parameters in
-float16, the action statistics inside), and the noise loss on held-out demos (name-hash split) every --val-every
+float16, the action statistics inside), and the loss on held-out demos (name-hash split) every --val-every
 steps, AdamW with a warm-up and a cosine decay to 0 at --steps. The float32 raw and EMA weights,
 optimizer and run state live in --out/train; rerunning resumes (exactly, with the same --steps: the
 decay ends there).
@@ -31,7 +31,7 @@ from taksie_learning.images import resize_frames
 from taksie_learning.training import STATE_FILE, Run, finish
 
 from .data import MOTION_STATE_DIM, STATE_DIM, WindowConfig, augment, chunks, extend, robot_state, sample_windows, tcp_motions
-from .model import (PolicyConfig, build_policy, diffusion_loss, images_to_input, load_policy,
+from .model import (OBJECTIVES, PolicyConfig, action_loss, build_policy, images_to_input, load_policy,
                     save_policy, training_scheduler)
 
 SCHEDULES = ('cosine', 'constant')
@@ -152,11 +152,11 @@ def validation_loss(model, demos: Demos, window: WindowConfig, cfg: TrainConfig)
         losses = []
         for i in range(0, len(rows), 128):
             obs, acts = batch(model, demos, rows[i:i + 128], window, None)
-            losses.append(float(diffusion_loss(model, sched, obs, acts, generator=gen)) * len(obs))
+            losses.append(float(action_loss(model, sched, obs, acts, generator=gen)) * len(obs))
     return sum(losses) / len(rows)
 
 
-def plot_losses(history: list, path: Path) -> None:
+def plot_losses(history: list, path: Path, ylabel: str) -> None:
     import matplotlib
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
@@ -166,7 +166,7 @@ def plot_losses(history: list, path: Path) -> None:
         if pts:
             ax.plot(*zip(*pts), label=label)
     ax.set_xlabel('step')
-    ax.set_ylabel('noise MSE')
+    ax.set_ylabel(ylabel)
     ax.set_yscale('log')
     ax.legend()
     fig.tight_layout()
@@ -202,12 +202,13 @@ def train(demos: Demos, held_out: Demos | None, cfg: TrainConfig, pcfg: PolicyCo
         save_policy(run_dir, model)
         save_policy(run_dir / 'ema', ema)
         checkpoint.save_optimizer(run_dir, opt)
-        plot_losses(run.history, run_dir / 'loss.png')
+        plot_losses(run.history, run_dir / 'loss.png',
+                    'noise MSE' if pcfg.objective == 'diffusion' else 'chunk L1')
 
     for step in run.steps(cfg.steps, save, every=cfg.checkpoint_every, desc='policy', progress=progress):
         rows = sample_windows(demos.lengths, cfg.batch, window, run.rng)
         obs, acts = batch(model, demos, rows, window, run.gen)
-        loss = diffusion_loss(model, sched, obs, acts, generator=run.gen)
+        loss = action_loss(model, sched, obs, acts, generator=run.gen)
         for group in opt.param_groups:
             group['lr'] = learning_rate(cfg, step)
         opt.zero_grad(set_to_none=True)
@@ -242,6 +243,8 @@ def main(argv=None) -> int:
     ap.add_argument('--channels', type=int_tuple, default=PolicyConfig.channels,
                     help='encoder channels, one stride-2 level each, comma-separated (default %(default)s)')
     ap.add_argument('--chunk', type=int, default=PolicyConfig.chunk, help='actions predicted per step')
+    ap.add_argument('--objective', choices=OBJECTIVES, default=PolicyConfig.objective,
+                    help='diffusion: DDPM on the chunk (default); regression: one deterministic chunk, L1 loss')
     ap.add_argument('--wrist', type=int, default=0, metavar='PX',
                     help='also read the hand camera at this size (px); 0: the static camera only')
     ap.add_argument('--no-state', action='store_true',
@@ -278,7 +281,7 @@ def main(argv=None) -> int:
                           val_every=args.val_every, checkpoint_every=args.checkpoint_every)
         pcfg = PolicyConfig(goal=args.goal, image_size=args.size, channels=args.channels,
                             state_dim=0 if args.no_state else STATE_DIM if args.no_motion else MOTION_STATE_DIM,
-                            wrist_size=args.wrist, chunk=args.chunk,
+                            wrist_size=args.wrist, chunk=args.chunk, objective=args.objective,
                             control_rate=args.rate)
         window = WindowConfig(k_min=args.k_min, k_max=args.k_max, k_delta=args.k_delta, chunk=pcfg.chunk,
                               final_share=args.final_share)

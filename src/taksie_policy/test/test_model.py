@@ -6,7 +6,7 @@ import torch
 
 from taksie_common import geometry
 from taksie_policy.core import EXECUTIONS, ChunkBuffer, ChunkExecutor, PolicyRunner, PolicyStep
-from taksie_policy.model import (PolicyConfig, build_policy, diffusion_loss, images_to_input, load_policy,
+from taksie_policy.model import (PolicyConfig, action_loss, build_policy, images_to_input, load_policy,
                                  save_policy, training_scheduler)
 
 from taksie_policy.data import MOTION_STATE_DIM, STATE_DIM, WindowConfig, robot_state
@@ -48,13 +48,39 @@ def test_loss_trains_and_statistics_normalise(tiny_config):
     obs_in = images_to_input(FRAMES)
     losses = []
     for i in range(60):
-        loss = diffusion_loss(model, sched, model.encode(obs_in, obs_in), chunk,
+        loss = action_loss(model, sched, model.encode(obs_in, obs_in), chunk,
                               generator=torch.Generator().manual_seed(i % 4))
         opt.zero_grad()
         loss.backward()
         opt.step()
         losses.append(loss.item())
     assert np.mean(losses[-10:]) < 0.5 * np.mean(losses[:10])
+
+
+def test_regression_objective_fits_its_chunk_deterministically_and_round_trips(tmp_path):
+    model = build_policy(PolicyConfig(**TINY, objective='regression'))
+    actions = rng.normal([0.01, 0, 0, 0, 0, 0.02, 0], [0.002, 0.002, 0.002, 0.01, 0.01, 0.01, 0], (500, 7))
+    actions[:, 6] = np.sign(rng.normal(size=500))
+    model.set_statistics(actions)
+    chunk = torch.as_tensor(actions[:12].reshape(3, 4, 7), dtype=torch.float32)
+    obs_in = images_to_input(FRAMES)
+    opt = torch.optim.Adam(model.parameters(), 3e-3)
+    for _ in range(300):
+        loss = action_loss(model, training_scheduler(model.config), model.encode(obs_in, obs_in), chunk)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    model.eval()
+    obs = model.encode(obs_in, obs_in)
+    out = model.act(obs, generator=torch.Generator().manual_seed(1))
+    assert torch.equal(out, model.act(obs, generator=torch.Generator().manual_seed(2)))  # no noise in it
+    assert (out - chunk).abs().div(model.action_std).max() < 0.3  # in training-set standard deviations
+    save_policy(tmp_path / 'r', model)
+    back = load_policy(tmp_path / 'r')
+    assert back.config.objective == 'regression'
+    assert torch.equal(back.act(back.encode(obs_in, obs_in)), out)
+    with pytest.raises(ValueError, match='objective'):
+        PolicyConfig(**TINY, objective='flow')
 
 
 def test_save_load_is_exact_including_statistics(tiny_config, tmp_path):
