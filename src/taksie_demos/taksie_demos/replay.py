@@ -22,12 +22,10 @@ import sys
 import threading
 import time
 
-import rclpy
 from builtin_interfaces.msg import Time
 from rcl_interfaces.msg import ParameterDescriptor, ParameterType
 from rclpy.duration import Duration
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock
@@ -36,7 +34,7 @@ from taksie_common import contract
 from taksie_common.bags import BagError, open_bag
 from taksie_common.contract import Reliability
 from taksie_ros.qos import profile
-from taksie_ros.runtime import UnknownMessageType, declare_parameters, float_param, message_class, text_param
+from taksie_ros.runtime import UnknownMessageType, declare_parameters, float_param, message_class, spin, text_param
 
 from .replay_core import TopicPlan, play, plan_topics
 
@@ -237,27 +235,9 @@ def main(args=None) -> int:
     argv = sys.argv if args is None else args
     ours, ros = split_ros_args(argv[1:])
     ns = parse_args(ours)
-    rclpy.init(args=argv[:1] + ros)
-    node = None
-    code = 0
-    try:
-        node = ReplayNode(parameter_overrides=overrides(ns))
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        while rclpy.ok() and not node.done.is_set():
-            executor.spin_once(timeout_sec=0.1)
-        code = 1 if node.error is not None else 0
-    except (BagError, ReplayError, InvalidParameterValueException,
-            InvalidParameterTypeException) as err:
-        print(f'replay: error: {err}', file=sys.stderr)
-        code = 1
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return code
+    return spin(lambda: ReplayNode(parameter_overrides=overrides(ns)), argv[:1] + ros,
+                done=lambda node: node.done.is_set(), name='replay',
+                errors=(BagError, ReplayError, InvalidParameterValueException, InvalidParameterTypeException))
 
 
 if __name__ == '__main__':

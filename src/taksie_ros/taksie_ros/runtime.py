@@ -2,10 +2,11 @@
 the main loop."""
 
 import importlib
+import sys
 
 import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
-from rclpy.executors import ExternalShutdownException
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.parameter import Parameter
 
 
@@ -47,16 +48,31 @@ def message_class(msgtype: str):
         raise UnknownMessageType(f'message type {msgtype!r} is not installed here') from err
 
 
-def spin(make_node, args=None) -> None:
-    """A node's main(): init, spin until Ctrl-C or shutdown, always destroy the node."""
+def spin(make_node, args=None, *, done=None, errors: tuple = (), name: str = 'node') -> int:
+    """A node's main(): init, spin until Ctrl-C or shutdown, always destroy the node; the exit code.
+
+    With ``done`` (node -> bool) the node also ends when it says so, with code 1 if it set an
+    ``error``; an exception of ``errors`` raised while the node is made or spun is printed as
+    ``name: error: ...`` and gives code 1."""
     rclpy.init(args=args)
-    node = None
+    node, code = None, 0
     try:
         node = make_node()
-        rclpy.spin(node)
+        if done is None:
+            rclpy.spin(node)
+        else:
+            executor = SingleThreadedExecutor()
+            executor.add_node(node)
+            while rclpy.ok() and not done(node):
+                executor.spin_once(timeout_sec=0.1)
+            code = 1 if getattr(node, 'error', None) is not None else 0
+    except errors as err:
+        print(f'{name}: error: {err}', file=sys.stderr)
+        code = 1
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
+    return code
