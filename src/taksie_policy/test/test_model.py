@@ -265,6 +265,22 @@ def test_training_episodes_hold_the_final_state_at_rest():
     assert prepare_episode(ep, 16, WindowConfig(k_delta=3))['states'].shape == (t + 3, STATE_DIM)
 
 
+def test_training_and_run_time_resize_a_camera_frame_alike():
+    """What the model reads at run time is what it was trained on: the same 96 px frames (static
+    and hand camera) become the same model inputs in training and in the runner."""
+    t = 3
+    frames = rng.integers(0, 256, (t, 96, 96, 3), dtype=np.uint8)
+    wrist = rng.integers(0, 256, (t, 96, 96, 3), dtype=np.uint8)
+    ep = SimpleNamespace(frames=frames, actions=np.zeros((t - 1, 7), np.float32), joints=np.zeros((t, 7), np.float32),
+                         gripper=np.full(t, 0.08, np.float32), ee_pose=np.tile([0.4, 0, 0.2, 0, 0, 0, 1.0], (t, 1)),
+                         instruction='go', wrist=wrist)
+    kept = prepare_episode(ep, 64, WindowConfig(k_delta=1), wrist_size=48)
+    runner = PolicyRunner(build_policy(PolicyConfig(**{**TINY, 'image_size': 64, 'wrist_size': 48})))
+    for i in range(t):
+        assert torch.equal(runner.prepare(frames[i]), images_to_input(kept['frames'][i][None]))
+        assert torch.equal(runner.prepare(wrist[i], 48), images_to_input(kept['wrist'][i][None]))
+
+
 def test_the_wrist_input_is_its_own_encoder_and_round_trips(tiny_config, tmp_path):
     config = PolicyConfig(**{**TINY, 'wrist_size': 8, 'state_dim': 0})
     model = build_policy(config)
