@@ -20,8 +20,12 @@ def test_a_rollout_over_the_graph_is_recorded_counted_and_not_rerun(tmp_path):
     rows = [json.loads(line) for line in (tmp_path / 'gt_final' / 'results.jsonl').read_text().splitlines()]
     assert len(rows) == 1 and rows[0]['task'] == 'open_drawer' and rows[0]['method'] == 'gt_final'
     assert 28 <= rows[0]['steps'] <= 40 and rows[0]['success'] in (True, False)
+    # how it ran, in sim time: the policy's commands at about 15 Hz, the sim at about real time
+    assert 12.0 <= rows[0]['command_hz'] <= 17.0 and rows[0]['command_gap_s'] < 1.0, rows[0]
+    assert 0.5 <= rows[0]['real_time_factor'] <= 1.2 and rows[0]['invalid'] == []
     report = (tmp_path / 'report.md').read_text()
     assert '| open_drawer | ' in report and ('1/1' in report) == rows[0]['success']
+    assert '| gt_final | 1 | 0 | 0 |' in report  # one rollout, not rerun, valid
     bag = tmp_path / 'gt_final' / 'rollouts' / f'open_drawer_{rows[0]["seed"]}'
     assert (bag / 'metadata.yaml').exists()
     assert Path(rows[0]['filmstrip']).stat().st_size > 1000

@@ -17,7 +17,9 @@ them one after the other without a reset; the first failure ends it. Chains need
 ground-truth goal methods skip them.
 
 Results go to --out/<method>/results.jsonl (single tasks) and chains.jsonl, one line per rollout or
-chain; a rerun skips what is already there. `--workers N` runs N graphs at once, each on its own ROS
+chain; a rerun skips what is already there, except rollouts flagged as invalid (the policy's
+commands below 90 % of 15 Hz: `validity`), which run again up to 3 tries; the report counts each
+rollout's last try and says how many were rerun. `--workers N` runs N graphs at once, each on its own ROS
 domain and with every N-th rollout. --out/report.md holds the tables, chains.png the success
 against chain position. `--record` also writes each rollout as a bag (camera, subgoals, commands,
 progress) and a filmstrip.
@@ -47,6 +49,7 @@ from .experimenter import Chain, Experimenter, Rollout, RolloutRecorder, chain_s
 from .filmstrip import filmstrip
 from .methods import CHAIN_GOALS, CHAIN_LENGTH, METHODS, Method, method_graph
 from .runner import Graph, GraphError, parse_set
+from .validity import flags, last_tries, needs_rerun
 
 
 def row_key(row: dict) -> str:
@@ -64,8 +67,11 @@ def evaluate_method(method: Method, units: list, demos: dict, encoder, args) -> 
     out = args.out / method.name
     out.mkdir(parents=True, exist_ok=True)
     paths = {Rollout: out / 'results.jsonl', Chain: out / 'chains.jsonl'}
-    done = {row_key(r) for path in paths.values() for r in read_results(path)}
-    todo = [u for u in units if u.key not in done]
+    tries: dict = {}
+    for path in paths.values():
+        for r in read_results(path):
+            tries.setdefault(row_key(r), []).append(r)
+    todo = [u for u in units if u.key not in tries or needs_rerun(tries[u.key])]
     if not todo:
         return
     log = open(out / f'graph{args.shard[0] if args.shard else ""}.log', 'a')
@@ -103,7 +109,7 @@ def evaluate_method(method: Method, units: list, demos: dict, encoder, args) -> 
                 title = (f'{method.name}: "{tasks.get(unit.task).instruction}" seed {unit.seed}, '
                          f'{"success" if result["success"] else "failure"}')
                 verdict = f'{"success" if result["success"] else "failure"} in {result.get("steps")} steps'
-            result.update(method=method.name, wall_s=round(time.monotonic() - started, 1))
+            result.update(method=method.name, wall_s=round(time.monotonic() - started, 1), invalid=flags(result))
             if record is not None and record.exists():
                 result['filmstrip'] = str(filmstrip(record, out / 'filmstrips' / f'{name}.png',
                                                     title=f'{title} (top: camera, bottom: subgoal in force)'))
@@ -111,7 +117,8 @@ def evaluate_method(method: Method, units: list, demos: dict, encoder, args) -> 
                 f.write(json.dumps(result) + '\n')
             print(f'{method.name} {i + 1}/{len(todo)} {name}: {verdict}'
                   f'{" (reflex: " + result["reflex"] + ")" if result.get("reflex") else ""} '
-                  f'({result["wall_s"]} s)', flush=True)
+                  f'({result["wall_s"]} s){" INVALID: " + "; ".join(result["invalid"]) if result["invalid"] else ""}',
+                  flush=True)
     finally:
         try:
             if ex.context.ok():  # rclpy's own SIGINT / SIGTERM handler may have shut it down first
@@ -253,9 +260,12 @@ def single_rollouts(eps: list, wanted: set, per_task: int) -> tuple[list, dict, 
 
 def write_report(args, names: list, argv: list) -> str:
     """--out/report.md (the tables, the chain plot, the command) and report.json from the results."""
-    results = {n: read_results(args.out / n / 'results.jsonl') for n in names}
-    chain_results = {n: read_results(args.out / n / 'chains.jsonl') for n in names}
-    text = report(results, args, chain_results)
+    results, chain_results, reruns = {}, {}, {}
+    for n in names:
+        results[n], single = last_tries(read_results(args.out / n / 'results.jsonl'), row_key)
+        chain_results[n], chained = last_tries(read_results(args.out / n / 'chains.jsonl'), row_key)
+        reruns[n] = single + chained
+    text = report(results, args, chain_results, reruns)
     figure = plot_chains(chain_results, args.out / 'chains.png')
     if figure is not None:
         text += f'\n![success against chain position]({figure.name})\n'

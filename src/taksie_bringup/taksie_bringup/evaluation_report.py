@@ -11,9 +11,37 @@ from taksie_common.report import table, wilson
 from .methods import CHAIN_LENGTH, METHODS
 
 
-def report(results: dict, args, chain_results: dict | None = None) -> str:
+def _spread(values: list, fmt: str) -> str:
+    """'median (min-max)' of ``values``; '-' for none."""
+    if not values:
+        return '-'
+    return f'{np.median(values):{fmt}} ({np.min(values):{fmt}}-{np.max(values):{fmt}})'
+
+
+def validity_table(results: dict, chain_results: dict, reruns: dict) -> str:
+    """Per method: how the rollouts ran (real-time factor, the policy's command rate and longest
+    gap, subgoal latency, all in sim time) and how many were rerun or are still invalid."""
+    rows = []
+    for name in dict.fromkeys([*results, *chain_results]):
+        units = results.get(name, []) + chain_results.get(name, [])
+        attempts = [a for u in units for a in u.get('subtasks', [u]) if 'command_hz' in a]
+        if not units:
+            continue
+        latency = [a['subgoal_latency_s']['median'] for a in attempts if 'subgoal_latency_s' in a]
+        rows.append([name, len(units), reruns.get(name, 0), sum(bool(u.get('invalid')) for u in units),
+                     _spread([a['real_time_factor'] for a in attempts], '.2f'),
+                     _spread([a['command_hz'] for a in attempts], '.1f'),
+                     f'{max(a["command_gap_s"] for a in attempts):.2f}' if attempts else '-',
+                     _spread(latency, '.2f')])
+    return table(['method', 'rollouts / chains', 'rerun', 'still invalid', 'real-time factor, median (range)',
+                  'commands (Hz), median (range)', 'longest command gap (s)', 'subgoal latency (sim s), median (range)'],
+                 rows)
+
+
+def report(results: dict, args, chain_results: dict | None = None, reruns: dict | None = None) -> str:
     """The markdown report: single tasks per method and per task, then chains (the paper's layout:
-    success of 1..5 tasks in a row and the average length), each with 95 % Wilson intervals."""
+    success of 1..5 tasks in a row and the average length), each with 95 % Wilson intervals, then
+    how the rollouts ran (:func:`validity_table`)."""
     lines = []
     if any(results.values()):
         shown = {name: rows for name, rows in results.items() if rows}
@@ -48,6 +76,10 @@ def report(results: dict, args, chain_results: dict | None = None) -> str:
                   'tasks in a row [95 % CI].', '',
                   table(['method', 'chains'] + [str(i) for i in range(1, CHAIN_LENGTH + 1)] + ['avg. len.'],
                         chain_rows).rstrip('\n')]
+    if lines:
+        lines += ['', 'How the rollouts ran (each rollout\'s last try; a rollout whose policy commands fell below '
+                  '90 % of 15 Hz is rerun, up to 3 tries):', '',
+                  validity_table(results, chain_results, reruns or {}).rstrip('\n')]
     return '\n'.join(lines) + '\n'
 
 

@@ -4,6 +4,7 @@ single-task rollouts and LH-MTLC chains on top of it."""
 from __future__ import annotations
 
 import json
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -24,6 +25,7 @@ from taksie_ros.qos import profile
 from taksie_sim_bridge.client import Driver, SimClient
 
 from .methods import Method
+from .validity import StreamMeter, attempt_stats
 
 
 @dataclass(frozen=True)
@@ -72,7 +74,12 @@ class Experimenter(SimClient):
         self.create_subscription(String, c.SUBGOAL_REQUEST.topic, self._on_request, profile(c.SUBGOAL_REQUEST))
         self.info = None
         self.infos = []
+        self.latencies = []  # sim seconds from a subgoal's frame to its arrival
         self.requests = 0
+        self.commands = StreamMeter()  # the policy's commands (pose targets or twists), sim time
+        for stream, cls in ((c.TARGET_POSE, PoseStamped), (c.SERVO_TWIST, TwistStamped)):
+            self.create_subscription(cls, stream.topic, lambda _raw: self.commands.tick(self.now()),
+                                     profile(stream), raw=True)
         self.goals = None  # ground-truth goal images being served, and the index in force
         self.goal_index = 0
         self.recorder = None
@@ -82,6 +89,8 @@ class Experimenter(SimClient):
         if info.get('source') != 'experimenter':
             self.info = info
             self.infos.append(info)
+            if isinstance(info.get('stamp'), (int, float)):
+                self.latencies.append(self.now() - info['stamp'])
 
     def _on_diagnostics(self, msg):
         for status in msg.status:
@@ -166,12 +175,12 @@ def attempt(driver: Driver, ex: Experimenter, method: Method, task_name: str, st
     """One task from the scene as it stands: the bridge starts judging it, the command goes out
     (and the demo's goals are served, for ground-truth methods), the e-stop is released, and the
     attempt ends at success, after ``steps`` control steps, or at a reflex; the e-stop is engaged
-    again after it."""
+    again after it. The result carries the attempt's validity fields (:mod:`.validity`)."""
     task = tasks.get(task_name)
     ex.success = None
     ex.pub_task.publish(String(data=task_name))
     driver.until(lambda: ex.success is not None and ex.success['task'] == task_name, 'the task to start')
-    ex.requests, ex.infos = 0, []
+    ex.requests, ex.infos, ex.latencies = 0, [], []
     episode = ex.info['episode'] if ex.info else 0
     if goals is not None:
         ex.goals, ex.goal_index = goals, 0
@@ -180,8 +189,9 @@ def attempt(driver: Driver, ex: Experimenter, method: Method, task_name: str, st
     if method.goals == 'generated':
         driver.until(lambda: ex.info is not None and ex.info['episode'] > episode
                      and ex.info['instruction'] == task.instruction, 'the first subgoal', timeout=120.0)
+    ex.commands.reset()
     ex.estop(False)
-    t0 = ex.now()
+    t0, wall0 = ex.now(), time.monotonic()
     end = t0 + steps / CONTROL_RATE
     try:
         driver.until(lambda: ex.now() >= end or ex.reflex is not None
@@ -189,10 +199,13 @@ def attempt(driver: Driver, ex: Experimenter, method: Method, task_name: str, st
                      'the rollout', timeout=steps / CONTROL_RATE * 20 + 60)
     finally:
         ex.estop(True)
+    t1 = ex.now()
     success = bool(ex.success and ex.success['task'] == task_name and ex.success['success'])
-    return {'task': task_name, 'success': success, 'steps': round((ex.now() - t0) * CONTROL_RATE),
+    return {'task': task_name, 'success': success, 'steps': round((t1 - t0) * CONTROL_RATE),
             'reflex': None if success else ex.reflex, 'requests': ex.requests,
-            'subgoals': len(ex.infos) if method.goals == 'generated' else ex.goal_index + 1}
+            'subgoals': len(ex.infos) if method.goals == 'generated' else ex.goal_index + 1,
+            **attempt_stats(ex.commands, t0, t1, time.monotonic() - wall0,
+                            ex.latencies if method.goals == 'generated' else [])}
 
 
 def run_rollout(driver: Driver, ex: Experimenter, method: Method, rollout: Rollout, demo, encoder,
