@@ -13,6 +13,7 @@ recorder running (`generate` runs all of them for you).
 import json
 import sys
 import zlib
+from contextlib import suppress
 
 import numpy as np
 import rclpy
@@ -164,6 +165,11 @@ def run_episode(driver: Driver, task: str, seed: int, style_kind: str = 'human')
             steps += recording
             if cmd.done or steps >= STEP_BUDGET:
                 break
+    except (TimeoutError, RuntimeError):
+        if recording and cl.context.ok():  # a failed episode must not leave the recorder recording: every
+            with suppress(TimeoutError, RuntimeError):  # later episode's start would be refused
+                driver.call(cl.stop_recording, SetBool.Request(data=False), 'recorder stop')
+        raise
     finally:
         cl.pub_enable.publish(Bool(data=False))  # the human lets go
     driver.sim_sleep(SETTLE)
