@@ -4,6 +4,8 @@ import json
 import subprocess
 from pathlib import Path
 
+from taksie_bringup.validity import flags
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -14,26 +16,27 @@ def run(out, *extra):
                           capture_output=True, text=True, timeout=420, cwd=ROOT)
 
 
-def test_a_rollout_over_the_graph_is_recorded_counted_and_not_rerun(tmp_path):
+def test_a_rollout_over_the_graph_is_recorded_counted_and_rerun_only_when_flagged(tmp_path):
     first = run(tmp_path, '--record')
     assert first.returncode == 0, first.stdout[-3000:] + first.stderr[-3000:]
     rows = [json.loads(line) for line in (tmp_path / 'gt_final' / 'results.jsonl').read_text().splitlines()]
     assert len(rows) == 1 and rows[0]['task'] == 'open_drawer' and rows[0]['method'] == 'gt_final'
     assert 28 <= rows[0]['steps'] <= 40 and rows[0]['success'] in (True, False)
-    # how it ran, in sim time: the policy's commands at about 15 Hz, the sim at about real time
-    assert 12.0 <= rows[0]['command_hz'] <= 17.0 and rows[0]['command_gap_s'] < 1.0, rows[0]
-    assert 0.5 <= rows[0]['real_time_factor'] <= 1.2 and rows[0]['invalid'] == []
+    # how it ran, in sim time (how fast depends on the machine; flagged below 90 % of 15 Hz)
+    assert 0 < rows[0]['command_hz'] <= 17.0 and 0 < rows[0]['command_gap_s'] < 2.0, rows[0]
+    assert 0 < rows[0]['real_time_factor'] <= 1.2 and rows[0]['invalid'] == flags(rows[0])
+    invalid = bool(rows[0]['invalid'])
     report = (tmp_path / 'report.md').read_text()
     assert '| open_drawer | ' in report and ('1/1' in report) == rows[0]['success']
-    assert '| gt_final | 1 | 0 | 0 |' in report  # one rollout, not rerun, valid
+    assert f'| gt_final | 1 | 0 | {int(invalid)} |' in report  # one rollout, not rerun yet
     bag = tmp_path / 'gt_final' / 'rollouts' / f'open_drawer_{rows[0]["seed"]}'
     assert (bag / 'metadata.yaml').exists()
     assert Path(rows[0]['filmstrip']).stat().st_size > 1000
     log = (tmp_path / 'gt_final' / 'graph.log').read_text()
     assert '[policy]' in log and '[sim_bridge]' in log
     again = run(tmp_path)
-    assert again.returncode == 0 and 'gt_final 1/' not in again.stdout  # nothing left to run
-    assert len((tmp_path / 'gt_final' / 'results.jsonl').read_text().splitlines()) == 1
+    assert again.returncode == 0 and ('gt_final 1/' in again.stdout) == invalid  # only a flagged one runs again
+    assert len((tmp_path / 'gt_final' / 'results.jsonl').read_text().splitlines()) == 1 + invalid
 
 
 def test_chains_run_on_two_workers_without_a_reset_and_are_reported(tmp_path):
