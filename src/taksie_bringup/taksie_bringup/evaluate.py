@@ -49,7 +49,7 @@ from .experimenter import Chain, Experimenter, Rollout, RolloutRecorder, chain_s
 from .filmstrip import filmstrip
 from .methods import CHAIN_GOALS, CHAIN_LENGTH, METHODS, Method, method_graph
 from .runner import Graph, GraphError, parse_set
-from .validity import flags, last_tries, needs_rerun
+from .validity import flags, last_tries, needs_rerun, tries_by_key
 
 
 def row_key(row: dict) -> str:
@@ -67,10 +67,7 @@ def evaluate_method(method: Method, units: list, demos: dict, encoder, args) -> 
     out = args.out / method.name
     out.mkdir(parents=True, exist_ok=True)
     paths = {Rollout: out / 'results.jsonl', Chain: out / 'chains.jsonl'}
-    tries: dict = {}
-    for path in paths.values():
-        for r in read_results(path):
-            tries.setdefault(row_key(r), []).append(r)
+    tries = tries_by_key([r for path in paths.values() for r in read_results(path)], row_key)
     todo = [u for u in units if u.key not in tries or needs_rerun(tries[u.key])]
     if not todo:
         return

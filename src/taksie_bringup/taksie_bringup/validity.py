@@ -69,9 +69,15 @@ def needs_rerun(rows: list[dict]) -> bool:
     return bool(rows) and bool(rows[-1].get('invalid')) and len(rows) < MAX_TRIES
 
 
-def last_tries(rows: list[dict], key) -> tuple[list[dict], int]:
-    """(each rollout's last try, in first-seen order; how many rollouts were tried more than once)."""
+def tries_by_key(rows: list[dict], key) -> dict:
+    """Rollout key -> its rows (tries), oldest first, in first-seen order."""
     tries: dict = {}
     for r in rows:
         tries.setdefault(key(r), []).append(r)
+    return tries
+
+
+def last_tries(rows: list[dict], key) -> tuple[list[dict], int]:
+    """(each rollout's last try, in first-seen order; how many rollouts were tried more than once)."""
+    tries = tries_by_key(rows, key)
     return [t[-1] for t in tries.values()], sum(len(t) > 1 for t in tries.values())
