@@ -15,3 +15,30 @@ def own_domain(package: str) -> int:
     domain = DOMAINS[package]
     os.environ['ROS_DOMAIN_ID'] = str(domain)
     return domain
+
+
+class SpinInThread:
+    """Spin ``nodes`` in their own executor on a background thread, as if in their own process.
+
+    A sim bridge that cannot keep real time steps 0.1 s of sim per wake-up; in one executor with
+    the nodes under test it takes their turns, and a slow machine then tests the executor, not the
+    nodes. ``stop()`` joins the thread and destroys the nodes.
+    """
+
+    def __init__(self, context, *nodes):
+        import threading
+
+        from rclpy.executors import SingleThreadedExecutor
+
+        self.nodes = nodes
+        self.executor = SingleThreadedExecutor(context=context)
+        for n in nodes:
+            self.executor.add_node(n)
+        self.thread = threading.Thread(target=self.executor.spin, daemon=True)
+        self.thread.start()
+
+    def stop(self) -> None:
+        self.executor.shutdown()
+        self.thread.join()
+        for n in self.nodes:
+            n.destroy_node()

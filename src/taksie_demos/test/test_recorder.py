@@ -16,6 +16,7 @@ from std_srvs.srv import SetBool, Trigger
 
 from taksie_common import contract, messages
 from taksie_common.bags import open_bag
+from taksie_common.testing import SpinInThread
 from taksie_demos.recorder import DEPTH, RecorderNode, _subscription_qos
 from taksie_sim_bridge.node import SimBridgeNode
 
@@ -23,6 +24,7 @@ LATCHED = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 TOPICS = ['/camera/color/image_raw', '/camera/color/camera_info', '/joint_states',
           '/franka_robot_state_broadcaster/current_pose', '/franka_gripper/joint_states',
           '/instruction', '/episode/metadata', '/probe/seq:std_msgs/msg/UInt32']
+BURST = DEPTH * 3 // 4  # published without spinning: the recorder's queue must hold them until written
 
 
 class Session:
@@ -37,10 +39,11 @@ class Session:
             sim, Parameter('out_dir', value=str(out)), Parameter('storage', value=storage),
             Parameter('topics', value=TOPICS)])
         self.probe = Node('probe', context=self.ctx, parameter_overrides=[sim])
+        self.bridge_spin = SpinInThread(self.ctx, self.bridge)
         self.executor = SingleThreadedExecutor(context=self.ctx)
-        for n in (self.bridge, self.recorder, self.probe):
+        for n in (self.recorder, self.probe):
             self.executor.add_node(n)
-        self.seq = self.probe.create_publisher(UInt32, '/probe/seq', 100)
+        self.seq = self.probe.create_publisher(UInt32, '/probe/seq', DEPTH)
         self.instruction = self.probe.create_publisher(String, '/instruction', LATCHED)
         self.metadata = self.probe.create_publisher(String, '/episode/metadata', LATCHED)
         self.start = self.probe.create_client(Trigger, '/recorder/start')
@@ -57,15 +60,20 @@ class Session:
             assert time.monotonic() < end
             self.executor.spin_once(timeout_sec=0.005)
 
-    def spin(self, seconds, publish_seq=False):
+    def spin(self, seconds):
         end = time.monotonic() + seconds
-        next_pub = time.monotonic()
         while time.monotonic() < end:
-            if publish_seq and time.monotonic() >= next_pub:  # 200 Hz
-                self.seq.publish(UInt32(data=self.sent))
-                self.sent += 1
-                next_pub += 0.005
             self.executor.spin_once(timeout_sec=0.001)
+
+    def burst(self, n):
+        """Publish n probe messages back to back, then spin until the recorder took them all and
+        the bridge streamed 2 s of sim time: the assertions hold however slow the machine is."""
+        for _ in range(n):
+            self.seq.publish(UInt32(data=self.sent))
+            self.sent += 1
+        counts = self.recorder.counts
+        self.spin_until(lambda: counts.get('/probe/seq', 0) >= self.sent
+                        and counts.get('/camera/color/image_raw', 0) >= 60, timeout=120.0)
 
     def call(self, cli, req):
         f = cli.call_async(req)
@@ -73,8 +81,9 @@ class Session:
         return f.result()
 
     def close(self):
+        self.bridge_spin.stop()
         self.executor.shutdown()
-        for n in (self.probe, self.recorder, self.bridge):
+        for n in (self.probe, self.recorder):
             n.destroy_node()
         rclpy.shutdown(context=self.ctx)
 
@@ -85,7 +94,7 @@ def test_recorded_episode_reads_back_with_every_message(tmp_path, storage):
     try:
         started = s.call(s.start, Trigger.Request())
         assert started.success
-        s.spin(2.0, publish_seq=True)
+        s.burst(BURST)
         stopped = s.call(s.stop, SetBool.Request(data=True))
         counts = dict(s.recorder.counts)
     finally:
@@ -103,9 +112,8 @@ def test_recorded_episode_reads_back_with_every_message(tmp_path, storage):
         instruction = [reader.deserialize(m.raw, m.msgtype).data for m in reader.messages(['/instruction'])]
         pose_delay = [m.timestamp_ns * 1e-9 - messages.from_time(reader.deserialize(m.raw, m.msgtype).header.stamp)
                       for m in reader.messages(['/franka_robot_state_broadcaster/current_pose'])]
-    # Every probe message from the first recorded one on, in order and none missing (how many
-    # the probe sends in 2 s depends on the load on the machine).
-    assert len(seqs) > 100 and seqs == list(range(seqs[0], seqs[0] + len(seqs)))
+    # Every probe message of a burst that fills most of the queue, in order and none missing.
+    assert seqs == list(range(BURST))
     # Every camera frame (30 Hz of sim time) between the first and the last.
     gaps = np.diff(stamps)
     assert len(stamps) > 45 and np.all(gaps < 1.5 / 30)
@@ -139,19 +147,19 @@ def test_failed_episode_is_discarded(tmp_path):
 def test_recorder_stopped_mid_episode_keeps_everything(tmp_path):
     s = Session(tmp_path)
     bag = s.call(s.start, Trigger.Request()).message
-    s.spin(1.0, publish_seq=True)
+    s.burst(BURST)
     counts = None
     try:
         s.recorder.destroy_node()  # what Ctrl-C does: the bag is closed, success unknown
         counts = dict(s.recorder.counts)
     finally:
+        s.bridge_spin.stop()
         s.executor.shutdown()
         s.probe.destroy_node()
-        s.bridge.destroy_node()
         rclpy.shutdown(context=s.ctx)
     with open_bag(bag) as reader:
         seqs = [reader.deserialize(m.raw, m.msgtype).data for m in reader.messages(['/probe/seq'])]
         meta = [json.loads(reader.deserialize(m.raw, m.msgtype).data)
                 for m in reader.messages(['/episode/metadata'])]
-    assert len(seqs) == counts['/probe/seq'] > 100
+    assert seqs == list(range(BURST)) and counts['/probe/seq'] == BURST
     assert meta[-1]['success'] is None

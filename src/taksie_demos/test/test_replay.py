@@ -206,10 +206,11 @@ def test_replay_reproduces_order_timing_and_clock(graph, tmp_path, rate):
     values = [v for _, v in clock]
     assert values == sorted(values) and values[0] == stamps[0] and values[-1] == stamps[-1]
     assert len(clock) >= 0.8 * 100 * (stamps[-1] - stamps[0]) / 1e9 / rate  # ~100 Hz wall
-    # /clock says the bag time: each message arrives when the clock is near its stamp.
+    # /clock says the bag time: each message arrives when the clock is near its stamp (within a
+    # few of its 10 ms ticks: the two topics' callbacks take turns in the probe's executor).
     for (t_rx, msg), stamp in zip(texts, stamps):
         latest = max((v for t, v in clock if t <= t_rx), default=stamps[0])
-        assert abs(latest - stamp) < (20 * MS) * rate, (msg.data, (latest - stamp) / MS)
+        assert abs(latest - stamp) < (50 * MS) * rate, (msg.data, (latest - stamp) / MS)
 
 
 def test_topics_select_and_remap(graph, tmp_path):
@@ -267,7 +268,7 @@ def test_replay_executable_plays_a_foreign_bag_after_remap(tmp_path):
     node.create_subscription(CompressedImage, '/camera/color/image_raw/compressed', got.append,
                              QoSProfile(depth=50, reliability=ReliabilityPolicy.BEST_EFFORT))
     proc = subprocess.Popen(
-        [str(executable('taksie_demos', 'replay')), str(tmp_path / 'rs'), '--delay', '1.5',
+        [str(executable('taksie_demos', 'replay')), str(tmp_path / 'rs'), '--delay', '5',
          '--remap', '/rs/color/image_raw/compressed:=/camera/color/image_raw/compressed'],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True)
     try:

@@ -15,6 +15,7 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Bool, Float64
 
 from taksie_common import messages
+from taksie_common.testing import SpinInThread
 from taksie_demos.teleop import TeleopNode
 from taksie_demos.teleop_core import Teleop, TeleopConfig, TeleopError
 from taksie_ros import convert
@@ -101,20 +102,24 @@ def test_node_drives_the_sim_arm_and_stops_when_the_dead_man_is_released():
     twist = device.create_publisher(TwistStamped, '/teleop/twist', 10)
     enable = device.create_publisher(Bool, '/teleop/enable', 10)
     gripper = device.create_publisher(Float64, '/teleop/gripper', 10)
+    bridge_spin = SpinInThread(ctx, bridge)
     executor = SingleThreadedExecutor(context=ctx)
-    for n in (bridge, teleop, device):
+    for n in (teleop, device):
         executor.add_node(n)
 
-    def spin(seconds: float, each=None):
-        end = time.monotonic() + seconds
-        while time.monotonic() < end:
-            if each:
-                each()
+    def sim_now() -> float:
+        return device.get_clock().now().nanoseconds * 1e-9
+
+    def spin(sim_seconds: float, each):  # sim time: the bridge may run slower than asked
+        end, wall_end = sim_now() + sim_seconds, time.monotonic() + 60
+        while sim_now() < end:
+            assert time.monotonic() < wall_end, 'the sim clock stopped'
+            each()
             executor.spin_once(timeout_sec=0.005)
 
     def hold(pressed: bool):
         def send():
-            now = device.get_clock().now().nanoseconds * 1e-9
+            now = sim_now()
             enable.publish(Bool(data=pressed))
             twist.publish(convert.twist_stamped([0.0, 0.0, -1.0], [0, 0, 0], now, 'base'))
             gripper.publish(Float64(data=0.03))
@@ -125,19 +130,20 @@ def test_node_drives_the_sim_arm_and_stops_when_the_dead_man_is_released():
         while not poses or twist.get_subscription_count() == 0 or device.get_clock().now().nanoseconds == 0:
             assert time.monotonic() < end, 'no pose or clock from the bridge'
             executor.spin_once(timeout_sec=0.01)
-        spin(0.5, hold(False))  # the device moves, the dead-man is not held
+        spin(1.0, hold(False))  # the device moves, the dead-man is not held
         start = poses[-1]
         assert np.linalg.norm(poses[-1] - start) < 1e-3
-        spin(1.0, hold(True))
+        spin(2.0, hold(True))
         moved = start[2] - poses[-1][2]
-        assert moved > 0.05  # 0.1 m/s down for about 2 sim seconds at real_time_factor 2
+        assert moved > 0.05  # 0.1 m/s down for 2 sim seconds
         assert bridge.bridge.world.gripper_width() < 0.05
-        spin(0.5, hold(False))
+        spin(1.0, hold(False))
         released = poses[-1]
-        spin(0.5, hold(False))
+        spin(1.0, hold(False))
         assert np.linalg.norm(poses[-1] - released) < 1e-3
     finally:
+        bridge_spin.stop()
         executor.shutdown()
-        for n in (device, teleop, bridge):
+        for n in (device, teleop):
             n.destroy_node()
         rclpy.shutdown(context=ctx)

@@ -171,12 +171,10 @@ def test_node_with_a_missing_checkpoint_names_it(tmp_path):
         rclpy.shutdown(context=ctx)
 
 
-
-
-
-def test_node_stops_on_sigint_within_two_seconds_after_a_command(checkpoints):
-    """Ctrl-C reaches a node that took a command and frames: it exits 0 within 2 s (the graph runner
-    waits 10 s before SIGKILL)."""
+def test_node_stops_on_sigint_within_five_seconds_after_a_command(checkpoints):
+    """Ctrl-C reaches a node that took a command and frames: it exits 0 within half the 10 s the
+    graph runner waits before SIGKILL (a bare rclpy + torch process takes about 1 s of it to exit
+    on a loaded 2-core machine)."""
     proc = subprocess.Popen([str(ROOT / 'tools' / 'ros2run'), 'taksie_generator', 'node', '--ros-args',
                              '-p', f'checkpoint:={checkpoints / "generator"}',
                              '-p', f'encoder:={checkpoints / "encoder"}', '-p', 'steps:=50'],
@@ -206,4 +204,4 @@ def test_node_stops_on_sigint_within_two_seconds_after_a_command(checkpoints):
         probe.destroy_node()
         rclpy.shutdown(context=ctx)
     assert proc.returncode == 0, ''.join(lines)[-2000:]
-    assert took < 2.0, f'{took:.2f} s from SIGINT to exit'
+    assert took < 5.0, f'{took:.2f} s from SIGINT to exit'

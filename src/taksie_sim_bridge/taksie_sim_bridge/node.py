@@ -33,6 +33,20 @@ from .world import CameraSpec, WristCameraSpec
 
 DIAGNOSTIC_NAME = 'franka_sim: robot state'
 WAKE_PERIOD = 1 / 60  # s of sim time between executor wake-ups (commands are read at 60 Hz)
+MAX_CATCH_UP = 2  # wake-ups' worth of physics one wake-up may step when the sim runs late
+
+
+def steps_due(late_s: float, dt: float, batch: int) -> tuple[int, float]:
+    """(physics steps to run now, seconds of lag to forget) for a sim ``late_s`` sim seconds
+    behind its real-time schedule.
+
+    A machine that cannot keep real time slows the sim down rather than stepping it in long
+    leaps: a leap of 0.1 s ages every command by 0.1 s before the nodes see the clock move, and a
+    twist or pose stamped with the clock they saw is stale on arrival (Servo's timeout is 0.1 s).
+    """
+    n = max(0, int(late_s / dt + 1e-9))
+    cap = MAX_CATCH_UP * batch
+    return (cap, (n - cap) * dt) if n > cap else (n, 0.0)
 WRIST = WristCameraSpec()  # the wrist camera's defaults
 
 
@@ -170,9 +184,10 @@ class SimBridgeNode(Node):
 
     def _on_timer(self) -> None:
         n = self._batch
-        if self._rtf > 0:  # real time (or a multiple): step what is due, catching up 0.1 s at most
-            due = (time.monotonic() - self._wall_start) * self._rtf - (self.bridge.time - self._sim_start)
-            n = min(int(due / self.bridge.dt), max(self._batch, int(0.1 / self.bridge.dt)))
+        if self._rtf > 0:  # real time (or a multiple): step what is due
+            late = (time.monotonic() - self._wall_start) * self._rtf - (self.bridge.time - self._sim_start)
+            n, forget = steps_due(late, self.bridge.dt, self._batch)
+            self._wall_start += forget / self._rtf
         for _ in range(n):
             self._tick_once()
         if n:

@@ -23,7 +23,7 @@ from std_srvs.srv import Trigger
 
 from taksie_common import messages
 from taksie_ros import convert
-from taksie_sim_bridge.node import PARAMETERS, SimBridgeNode
+from taksie_sim_bridge.node import MAX_CATCH_UP, PARAMETERS, SimBridgeNode, steps_due
 
 R, B = ReliabilityPolicy.RELIABLE, ReliabilityPolicy.BEST_EFFORT
 V, T = DurabilityPolicy.VOLATILE, DurabilityPolicy.TRANSIENT_LOCAL
@@ -222,6 +222,14 @@ def test_pose_target_moves_the_end_effector_there(graph):
     graph.spin_until(lambda: np.linalg.norm(graph.tcp()[0] - target) < 0.003, 'the TCP at the target')
     graph.spin_sim(0.3)
     assert np.linalg.norm(graph.tcp()[0] - target) < 0.003  # and it stays there
+
+
+def test_a_late_sim_steps_what_is_due_but_slows_down_rather_than_leap():
+    dt, batch = 0.001, 17
+    assert steps_due(-0.01, dt, batch) == (0, 0.0)  # early: nothing to do
+    assert steps_due(0.0165, dt, batch) == (16, 0.0)
+    n, forget = steps_due(0.5, dt, batch)  # a stall of 0.5 s is not caught up in one leap
+    assert n == MAX_CATCH_UP * batch and forget == pytest.approx(0.5 - n * dt)
 
 
 def test_stale_twist_stream_halts_the_arm(graph):
