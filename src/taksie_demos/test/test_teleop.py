@@ -90,8 +90,10 @@ def test_node_drives_the_sim_arm_and_stops_when_the_dead_man_is_released():
     ctx = Context()
     rclpy.init(context=ctx)
     sim_time = Parameter('use_sim_time', value=True)
+    # Half real time: Servo's 0.1 s timeout is then 0.2 s of wall time for the hops device ->
+    # teleop -> bridge on a loaded machine (at 2x real time it was 50 ms, and CI missed it).
     bridge = SimBridgeNode(context=ctx, parameter_overrides=[
-        Parameter('real_time_factor', value=2.0), Parameter('camera_width', value=32),
+        Parameter('real_time_factor', value=0.5), Parameter('camera_width', value=32),
         Parameter('camera_height', value=32)])
     teleop = TeleopNode(context=ctx, parameter_overrides=[sim_time])
     device = Node('device', context=ctx, parameter_overrides=[sim_time])
