@@ -195,9 +195,14 @@ def test_replay_reproduces_order_timing_and_clock(graph, tmp_path, rate):
 
     texts = graph.got['/text']
     assert [m.data for _, m in texts] == [str(i) for i in range(len(stamps))]
-    received = np.array([t for t, _ in texts])
-    want_gaps = np.diff(stamps) / rate
-    assert np.abs(np.diff(received) - want_gaps).max() < 15 * MS, np.diff(received) / MS
+    # Each message is sent at its own time on one schedule (bag offset / rate from the start),
+    # so a late one is not carried into the next: the spread of lateness is bounded, with no
+    # drift. A loaded machine delays single callbacks by tens of milliseconds (measured 19 ms).
+    received = np.array([t for t, _ in texts], dtype=np.int64)
+    want = (np.asarray(stamps) - stamps[0]) / rate
+    lateness = (received - received[0]) - want
+    assert np.ptp(lateness) < 50 * MS, lateness / MS
+    assert abs(np.median(lateness - lateness.min())) < 15 * MS, lateness / MS
 
     images = graph.got['/camera/color/image_raw']
     assert [messages.image_to_rgb(m)[0, 0, 0] for _, m in images] == list(range(0, 15, 3))
