@@ -9,7 +9,9 @@ action chunks, EMA weights (what --out holds: config.json + model.safetensors, p
 float16, the action statistics inside), and the loss on held-out demos (name-hash split) every --val-every
 steps, AdamW with a warm-up and a cosine decay to 0 at --steps. The float32 raw and EMA weights,
 optimizer and run state live in --out/train; rerunning resumes (exactly, with the same --steps: the
-decay ends there).
+decay ends there). --init DIR starts from a checkpoint's weights and statistics instead of from
+scratch (fine-tuning: a sim-trained policy on real demos, or a policy on a grown data set); the
+run's architecture flags must describe that checkpoint.
 Writes --out/train/loss.png.
 """
 from __future__ import annotations
@@ -31,7 +33,7 @@ from taksie_learning.images import resize_frames
 from taksie_learning.training import STATE_FILE, Run, finish
 
 from .data import MOTION_STATE_DIM, STATE_DIM, WindowConfig, augment, chunks, extend, robot_state, sample_windows, tcp_motions
-from .model import (OBJECTIVES, PolicyConfig, action_loss, build_policy, images_to_input, load_policy,
+from .model import (OBJECTIVES, DiffusionPolicy, PolicyConfig, action_loss, build_policy, images_to_input, load_policy,
                     save_policy, training_scheduler)
 
 SCHEDULES = ('cosine', 'constant')
@@ -161,33 +163,59 @@ def plot_losses(history: list, path: Path, ylabel: str) -> None:
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
     fig, ax = plt.subplots(figsize=(6, 3.5))
+    plotted = False
     for key, label in (('loss', 'train (batch)'), ('val', 'held-out (EMA)')):
         pts = [(h['step'], h[key]) for h in history if key in h]
         if pts:
             ax.plot(*zip(*pts), label=label)
+            plotted = True
     ax.set_xlabel('step')
     ax.set_ylabel(ylabel)
     ax.set_yscale('log')
-    ax.legend()
+    if plotted:
+        ax.legend()
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
 
 
+def config_difference(a: PolicyConfig, b: PolicyConfig) -> str:
+    """'field: a against b' for every field where the two configs differ."""
+    da, db = asdict(a), asdict(b)
+    return ', '.join(f'{k}: {da[k]!r} against {db[k]!r}' for k in da if da[k] != db[k])
+
+
+def initial_policy(directory: Path, pcfg: PolicyConfig) -> DiffusionPolicy:
+    """The float32 policy of checkpoint ``directory``, which must have ``pcfg``'s architecture."""
+    model = load_policy(directory).float()
+    if model.config != pcfg:
+        raise CheckpointError(f'{directory}: --init is another architecture than this run asks for '
+                              f'({config_difference(model.config, pcfg)}; first the checkpoint, then the run)')
+    return model
+
+
 def train(demos: Demos, held_out: Demos | None, cfg: TrainConfig, pcfg: PolicyConfig, window: WindowConfig,
-          out: Path, *, progress: bool = True, device: torch.device = torch.device('cpu')) -> dict:
+          out: Path, *, progress: bool = True, device: torch.device = torch.device('cpu'),
+          init: Path | None = None) -> dict:
+    """Trains (or resumes) a run in ``out``; ``init``: a checkpoint directory of ``pcfg``'s
+    architecture whose weights and statistics a fresh run starts from."""
     out = Path(out)
     run_dir = out / 'train'
     torch.manual_seed(cfg.seed)
     run = Run(run_dir / STATE_FILE, {'train': asdict(cfg)}, seed=cfg.seed)
     run.require('window', asdict(window))
+    run.require('init', None if init is None else str(init))
     if run.resumed:
         model, ema = load_policy(run_dir), load_policy(run_dir / 'ema')
         if model.config != pcfg:
-            raise CheckpointError(f'{out}: the run was started with another policy config')
+            raise CheckpointError(f'{out}: the run was started with another policy config '
+                                  f'({config_difference(model.config, pcfg)})')
     else:
-        model = build_policy(pcfg)
-        model.set_statistics(np.concatenate(demos.actions), np.concatenate(demos.states))
+        if init is None:
+            model = build_policy(pcfg)
+            model.set_statistics(np.concatenate(demos.actions), np.concatenate(demos.states))
+        else:
+            model = initial_policy(init, pcfg)
         ema = copy.deepcopy(model)
     model, ema = model.to(device), ema.to(device)
     model.train()
@@ -269,6 +297,9 @@ def main(argv=None) -> int:
     ap.add_argument('--threads', type=int, default=0,
                     help='torch CPU threads; 0 keeps torch\'s default (every core). Give each of two trainings '
                          'side by side 1: more threads than cores stall both (measured: 4-6x slower)')
+    ap.add_argument('--init', type=Path, metavar='DIR',
+                    help='start from this checkpoint (config.json + model.safetensors) instead of from scratch: '
+                         'its weights and action statistics; the architecture flags must match it')
     ap.add_argument('--no-progress', action='store_true')
     args = ap.parse_args(argv)
     if args.threads < 0:
@@ -286,11 +317,13 @@ def main(argv=None) -> int:
         window = WindowConfig(k_min=args.k_min, k_max=args.k_max, k_delta=args.k_delta, chunk=pcfg.chunk,
                               final_share=args.final_share)
         device = resolve_device(args.device)
+        if args.init is not None:
+            initial_policy(args.init, pcfg)  # before the minutes of loading the bags
         train_items, val_items = episodes.from_arguments(
             args, log=lambda m: print(m, file=sys.stderr),
             transform=lambda ep: prepare_episode(ep, args.size, window, args.wrist,
                                                  pcfg.state_dim == MOTION_STATE_DIM))
-    except (episodes.EpisodeError, ValueError, OSError) as err:
+    except (episodes.EpisodeError, CheckpointError, ValueError, OSError) as err:
         ap.exit(1, f'train: error: {err}\n')
     text = None
     if args.goal == 'language':
@@ -299,7 +332,7 @@ def main(argv=None) -> int:
     demos = collect(train_items, text)
     held_out = collect(val_items, text) if val_items else None
     return finish(ap, lambda: train(demos, held_out, cfg, pcfg, window, args.out,
-                                    progress=not args.no_progress, device=device))
+                                    progress=not args.no_progress, device=device, init=args.init))
 
 
 if __name__ == '__main__':

@@ -86,3 +86,36 @@ def test_trains_with_the_hand_camera(tmp_path):
     out = train(demos(3, 0, wrist=8), demos(1, 1, wrist=8), cfg, pcfg, window, tmp_path, progress=False)
     assert out['step'] == 4 and np.isfinite(out['val'])
     assert load_policy(tmp_path).config.wrist_size == 8
+
+
+def test_fine_tuning_starts_from_the_checkpoint_and_keeps_its_statistics(tmp_path):
+    pcfg, window = PolicyConfig(**TINY, state_dim=8), WindowConfig(chunk=4)
+    cfg = TrainConfig(steps=4, batch=8, val_every=100, val_windows=16, checkpoint_every=2)
+    train(demos(3, 0), None, cfg, pcfg, window, tmp_path / 'base', progress=False)
+    base = load_policy(tmp_path / 'base')
+    faster = demos(3, 2)
+    faster.actions = [a * np.array([10] * 6 + [1], np.float32) for a in faster.actions]
+    # at a vanishing learning rate the fine-tuned run is still the checkpoint it started from
+    still = TrainConfig(**{**cfg.__dict__, 'lr': 1e-12})
+    train(faster, None, still, pcfg, window, tmp_path / 'tuned', progress=False, init=tmp_path / 'base')
+    tuned = load_policy(tmp_path / 'tuned' / 'train' / 'ema')
+    assert all(torch.allclose(a, b, atol=1e-6) for a, b in zip(tuned.parameters(), base.parameters()))
+    assert torch.equal(tuned.action_std, base.action_std)  # not the new demos' 10x larger motion
+    scratch = train(faster, None, still, pcfg, window, tmp_path / 'scratch', progress=False)
+    assert scratch['step'] == 4
+    assert float(load_policy(tmp_path / 'scratch').action_std[0]) == pytest.approx(0.05, rel=0.2)
+    with pytest.raises(CheckpointError, match="init was None"):
+        train(faster, None, TrainConfig(**{**cfg.__dict__, 'steps': 6}), pcfg, window, tmp_path / 'scratch',
+              progress=False, init=tmp_path / 'base')
+    with pytest.raises(CheckpointError, match='chunk: 4 against 8'):
+        train(faster, None, cfg, PolicyConfig(**TINY, state_dim=8, chunk=8), WindowConfig(chunk=8),
+              tmp_path / 'other', progress=False, init=tmp_path / 'base')
+
+
+def test_the_command_names_a_missing_init_checkpoint_before_it_reads_the_bags(tmp_path, capsys):
+    from taksie_policy.train import main
+    with pytest.raises(SystemExit) as exit_:
+        main(['--bags', str(tmp_path / 'bags'), '--out', str(tmp_path / 'out'),
+              '--init', str(tmp_path / 'nope'), '--no-progress'])
+    assert exit_.value.code == 1
+    assert 'nope/config.json does not exist' in capsys.readouterr().err  # not a missing bags dir
