@@ -106,6 +106,8 @@ def test_sim_check_rolls_the_committed_policy_out_toward_keyframes(tmp_path):
     assert 0.0 <= summary['ci95'][0] <= summary['rate'] <= summary['ci95'][1] <= 1.0
     bad = ros2run('taksie_bringup', 'sim_check', '--demos', SAMPLE, '--tasks', 'open_the_pod_bay_doors')
     assert bad.returncode == 2 and 'unknown task' in bad.stderr
+    bad = ros2run('taksie_bringup', 'sim_check', '--demos', SAMPLE, '--delta', '1.5')
+    assert bad.returncode == 2 and 'delta = 1.5 must lie in (-1, 1]' in bad.stderr
 
 
 def test_sim_check_follows_the_committed_generators_subgoals(tmp_path):

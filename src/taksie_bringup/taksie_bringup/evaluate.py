@@ -166,7 +166,7 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument('--chain-seed', type=int, default=0, help='seed of the chains\' scenes and tasks')
     ap.add_argument('--steps', type=int, default=360, help='control steps per task')
     ap.add_argument('--encoder', type=Path, default=Path('checkpoints/representation'))
-    ap.add_argument('--keyframe-rule', choices=subgoals.RULES, default='released',
+    ap.add_argument('--keyframe-rule', choices=subgoals.RULES, default=subgoals.GROUND_TRUTH_RULE,
                     help='how gt_subgoals picks a demo\'s keyframes (select_subgoals --rule)')
     ap.add_argument('--interval', type=int, default=16, help='fixed keyframe rule: frames between keyframes')
     ap.add_argument('--camera', type=int, default=96, help='camera size (px), as the demos')

@@ -150,10 +150,11 @@ class RolloutRecorder:
             self.writer = None
 
 
-def demo_goals(demo: episodes.Episode, encoder, rule: str = 'released',
+def demo_goals(demo: episodes.Episode, encoder, rule: str = subgoals.GROUND_TRUTH_RULE,
                interval: int = 16) -> tuple[np.ndarray, np.ndarray]:
-    """(keyframes, final frame) of a demo: by default the released rule on M, as the generator was
-    trained; ``rule`` and ``interval`` as :func:`taksie_learning.subgoals.select` takes them."""
+    """(keyframes, final frame) of a demo: by default the operator's waypoints
+    (:data:`taksie_learning.subgoals.GROUND_TRUTH_RULE`); ``rule`` and ``interval`` as
+    :func:`taksie_learning.subgoals.select` takes them."""
     keys = subgoals.select(rule, encoder.embed, demo.frames, interval, demo)
     return demo.frames[keys], demo.frames[-1:]
 
@@ -209,7 +210,7 @@ def attempt(driver: Driver, ex: Experimenter, method: Method, task_name: str, st
 
 
 def run_rollout(driver: Driver, ex: Experimenter, method: Method, rollout: Rollout, demo, encoder,
-                steps: int, record: Path | None = None, keyframe_rule: tuple = ('released', 16)) -> dict:
+                steps: int, record: Path | None = None, keyframe_rule: tuple = (subgoals.GROUND_TRUTH_RULE, 16)) -> dict:
     """A single task from the scene of its demo."""
     _quiet(driver, ex)
     if start_scene(driver, rollout.task, rollout.seed, setup=ex.set_up) is None:

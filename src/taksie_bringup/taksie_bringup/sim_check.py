@@ -9,8 +9,8 @@ the demo's operator first grasps the block, as it did before its recording start
 precondition: a block in the hand). Then every control step (1/15 s of physics) it renders the
 camera and runs `PolicyStep`, the policy node's own control step (model, chunk averaging, safety
 filter), and commands the pose target and the gripper. Goals: the demo's keyframes advanced by
-the `ProgressEvaluator` (`keyframes`, as gt_subgoals; picked by `--keyframe-rule`, the released
-rule by default), its final frame (`final`, as gt_final), or TaKSIE's own subgoals (`generated`:
+the `ProgressEvaluator` (`keyframes`, as gt_subgoals; picked by `--keyframe-rule`, the operator's
+waypoints by default), its final frame (`final`, as gt_final), or TaKSIE's own subgoals (`generated`:
 the generator's `SubgoalPlanner` on the demo's instruction, a new subgoal from the current frame
 whenever the evaluator asks for one, as the generator node makes them; `--generator`).
 `replay` sends the demo's own action labels instead: the check of the action interface (do the
@@ -68,7 +68,7 @@ class Setup:
     steps: int
     safety: SafetyConfig
     integrate: bool
-    keyframe_rule: str = 'released'
+    keyframe_rule: str = subgoals.GROUND_TRUTH_RULE
     interval: int = 16
     image_delay: int = 0  # control steps the policy's camera frames lag the arm's state
     planner: SubgoalPlanner | None = None  # goals 'generated'
@@ -262,7 +262,7 @@ def _init_worker(args) -> None:
                                  wrist_camera=WristCameraSpec(width=args.wrist_camera, height=args.wrist_camera),
                                  wrist_camera_enabled=bool(wrist),
                                  pose_control=args.pose_control, gains=ImpedanceGains(stiffness=args.stiffness)))
-    evaluator = (ProgressEvaluator(encoder, EvaluatorConfig(lam=args.lam, control_rate=CONTROL_RATE))
+    evaluator = (ProgressEvaluator(encoder, EvaluatorConfig(delta=args.delta, lam=args.lam, control_rate=CONTROL_RATE))
                  if encoder is not None else None)
     _WORKER['setup'] = Setup(bridge, args.goals, policy, evaluator, encoder, args.steps, safety, args.integrate,
                              args.keyframe_rule, args.interval, args.image_delay, planner)
@@ -303,7 +303,9 @@ def main(argv=None) -> int:
     ap.add_argument('--generator-steps', type=int, default=SamplingConfig.steps,
                     help='generated goals: DDIM steps per subgoal, as the generator node\'s steps')
     ap.add_argument('--lambda', dest='lam', type=int, default=60, help='steps a keyframe may be held')
-    ap.add_argument('--keyframe-rule', choices=subgoals.RULES, default='released',
+    ap.add_argument('--delta', type=float, default=EvaluatorConfig.delta,
+                    help='similarity in M at which a keyframe counts as reached (1: never, only --lambda advances)')
+    ap.add_argument('--keyframe-rule', choices=subgoals.RULES, default=subgoals.GROUND_TRUTH_RULE,
                     help='keyframes: how a demo\'s keyframes are picked (select_subgoals --rule)')
     ap.add_argument('--interval', type=int, default=16, help='fixed keyframe rule: frames between keyframes')
     ap.add_argument('--image-delay', type=int, default=0, metavar='STEPS',
@@ -347,6 +349,10 @@ def main(argv=None) -> int:
         ap.exit(2, 'sim_check: error: --image-delay must be >= 0\n')
     if args.interval < 1:
         ap.exit(2, 'sim_check: error: --interval must be at least 1\n')
+    try:
+        EvaluatorConfig(delta=args.delta, lam=args.lam)
+    except ValueError as err:
+        ap.exit(2, f'sim_check: error: {err}\n')
     try:
         eps = episodes.load_all(args.demos, log=lambda m: print(m, file=sys.stderr))
         if args.goals != 'replay' and load_policy(args.policy).config.goal != 'image':

@@ -70,4 +70,4 @@ def test_ground_truth_goals_follow_the_chosen_keyframe_rule():
     encoder = SimpleNamespace(embed=lambda f: np.cumsum(np.ones((len(f), 2)), axis=0))
     keys, final = demo_goals(demo, encoder, 'fixed', 16)
     assert [int(k[0, 0, 0]) for k in keys] == [16, 32, 39] and int(final[0, 0, 0, 0]) == 39
-    assert int(demo_goals(demo, encoder)[0][-1, 0, 0, 0]) == 39  # the released rule ends on the final frame
+    assert int(demo_goals(demo, encoder, 'released')[0][-1, 0, 0, 0]) == 39  # every rule ends on the final frame

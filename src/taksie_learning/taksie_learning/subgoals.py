@@ -184,8 +184,16 @@ def path_corners(path: np.ndarray, tol: float) -> list[int]:
     return sorted(keep)
 
 
+# Frames a waypoint keyframe must lie from the next one. At 16 the held-out demos have 3.1 keyframes
+# (intervals median 25 steps), and a new goal lies at least twice the policy's shortest training
+# window (k_min 8) ahead; at 4 they have 5.3 (median 14). The policy completes as many tasks with
+# either (92 and 93 of 135, README "Ninth round"); fewer subgoals are fewer for a generator to make.
+WAYPOINT_MIN_INTERVAL = 16
+
+
 def select_waypoints(ee_pose: np.ndarray, gripper_cmd: np.ndarray, widths: np.ndarray, *,
-                     tol: float = 0.01, rotation_scale: float = 0.05, min_interval: int = 4) -> list[int]:
+                     tol: float = 0.01, rotation_scale: float = 0.05,
+                     min_interval: int = WAYPOINT_MIN_INTERVAL) -> list[int]:
     """The operator's waypoints (see the module doc). ``ee_pose`` (T, 7) position + quaternion,
     ``gripper_cmd`` (T-1,) +1 open / -1 close per step, ``widths`` (T,) m. A rotation counts
     ``rotation_scale`` m per rad on the path; keyframes closer than ``min_interval`` frames to
@@ -217,6 +225,12 @@ def select_waypoints(ee_pose: np.ndarray, gripper_cmd: np.ndarray, widths: np.nd
 
 
 RULES = ('released', 'paper', 'fixed', 'waypoints')
+# The rule by which the harnesses (`sim_check`, `evaluate`'s gt_subgoals) pick a demo's ground-truth
+# keyframes. The released rule finds 1-2 in most of our demos (often only the final frame), and a
+# cube turned by a quarter turn looks as it did before: from the final frame alone the policy turns
+# the hand to where the goal shows it, the wrong way for the grasp, and completes 2 of 24
+# rotations; with the operator's waypoints 16 of 24 (README "Ninth round").
+GROUND_TRUTH_RULE = 'waypoints'
 
 
 def select(rule: str, embed: Callable[[np.ndarray], np.ndarray], frames: np.ndarray, interval: int = 20,

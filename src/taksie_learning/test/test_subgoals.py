@@ -157,7 +157,7 @@ def test_select_dispatches_each_rule_and_embeds_only_when_it_needs_to():
     poses, cmd, widths, expected = reach_grasp_lift()
     demo = SimpleNamespace(ee_pose=poses, actions=np.concatenate([np.zeros((len(cmd), 6)), cmd[:, None]], 1),
                            gripper=widths)
-    assert sg.select('waypoints', embed, np.zeros((len(poses), 2, 2, 3)), demo=demo) == list(expected)
+    assert sg.select('waypoints', embed, np.zeros((len(poses), 2, 2, 3)), demo=demo) == [expected[1], expected[-1]]
     assert calls == [50, 50]
     with pytest.raises(ValueError, match='rule'):
         sg.select('every', embed, frames)
@@ -192,12 +192,19 @@ def reach_grasp_lift(T_move: int = 20, T_down: int = 10, T_hold: int = 8, T_up: 
 
 def test_waypoints_are_the_path_corners_the_gripper_change_and_its_settling():
     poses, cmd, widths, (corner, grasp, settled, last) = reach_grasp_lift()
-    assert sg.select_waypoints(poses, cmd, widths) == [corner, grasp, settled, last]
+    assert sg.select_waypoints(poses, cmd, widths, min_interval=1) == [corner, grasp, settled, last]
 
 
 def test_waypoints_closer_than_min_interval_merge_into_the_later():
     poses, cmd, widths, (corner, grasp, settled, last) = reach_grasp_lift(T_down=3)
     assert sg.select_waypoints(poses, cmd, widths, min_interval=4) == [grasp, settled, last]
+
+
+def test_waypoints_by_default_lie_at_least_the_chosen_interval_apart():
+    poses, cmd, widths, (corner, grasp, settled, last) = reach_grasp_lift()
+    keys = sg.select_waypoints(poses, cmd, widths)
+    assert keys == [grasp, last]  # the corner and the settling lie closer than 16 to their successors
+    assert min(np.diff([0] + keys)) >= sg.WAYPOINT_MIN_INTERVAL
 
 
 def test_waypoints_count_rotation_on_the_path():
@@ -206,9 +213,9 @@ def test_waypoints_count_rotation_on_the_path():
     poses[:, 0] = np.concatenate([np.full(15, 0.5), np.linspace(0.5, 0.6, 16)[1:]])
     yaw = np.concatenate([np.linspace(0.0, 1.0, 15), np.full(15, 1.0)])  # turn in place, then move
     poses[:, 5], poses[:, 6] = np.sin(yaw / 2), np.cos(yaw / 2)
-    keys = sg.select_waypoints(poses, np.ones(T - 1), np.full(T, 0.08))
+    keys = sg.select_waypoints(poses, np.ones(T - 1), np.full(T, 0.08), min_interval=4)
     assert keys == [14, 29]
-    assert sg.select_waypoints(poses, np.ones(T - 1), np.full(T, 0.08), rotation_scale=0.001) == [29]
+    assert sg.select_waypoints(poses, np.ones(T - 1), np.full(T, 0.08), rotation_scale=0.001, min_interval=4) == [29]
 
 
 def test_waypoint_rule_needs_the_demo_and_checks_its_shapes():
