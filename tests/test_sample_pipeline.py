@@ -103,6 +103,7 @@ def test_sim_check_rolls_the_committed_policy_out_toward_keyframes(tmp_path):
     assert all(0.0 <= r['progress'] <= 1.0 and r['steps'] <= 20 for r in rows)
     summary = json.loads((out / 'summary.json').read_text())
     assert summary['rollouts'] == 2 and set(summary['categories']) == {'drawer', 'led'}
+    assert (out / 'summary.png').read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
     assert 0.0 <= summary['ci95'][0] <= summary['rate'] <= summary['ci95'][1] <= 1.0
     bad = ros2run('taksie_bringup', 'sim_check', '--demos', SAMPLE, '--tasks', 'open_the_pod_bay_doors')
     assert bad.returncode == 2 and 'unknown task' in bad.stderr

@@ -20,7 +20,7 @@ label, and success means the detector fired on the way.
 Writes --out/results.jsonl (one line per rollout: success, steps, reflex, the detector's progress
 toward its threshold, closest and final distance of the TCP to the demo's final TCP, the largest
 contact force), --out/summary.json (successes, rollouts and 95 % intervals, overall and per task
-category) and --out/summary.md.
+category), --out/summary.md and --out/summary.png (the rates per category).
 """
 from __future__ import annotations
 
@@ -218,9 +218,32 @@ def summary(rows: list, command: str) -> tuple[dict, str]:
     return data, '\n'.join(text)
 
 
+def plot_categories(data: dict, path: Path) -> Path:
+    """The success rate per task category and overall, with 95 % intervals, as a PNG."""
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    rows = [(f'{c} ({v["rollouts"]})', v) for c, v in data['categories'].items()]
+    rows.append((f'all ({data["rollouts"]})', data))
+    labels, rates = [r[0] for r in rows], np.array([100 * r[1]['rate'] for r in rows])
+    ci = np.array([r[1]['ci95'] for r in rows]).T * 100
+    fig, ax = plt.subplots(figsize=(6, 0.35 * len(rows) + 1.2))
+    ys = np.arange(len(rows))[::-1]
+    ax.barh(ys, rates, color=['tab:blue'] * (len(rows) - 1) + ['tab:gray'])
+    ax.errorbar(rates, ys, xerr=[rates - ci[0], ci[1] - rates], fmt='none', ecolor='black', capsize=3)
+    ax.set_yticks(ys, labels, fontsize=8)
+    ax.set_xlim(0, 100)
+    ax.set_xlabel('rollouts completed (%, 95 % interval)')
+    ax.set_title(data['command'], fontsize=7, wrap=True)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
 def record(rows, total: int, out: Path, command: str) -> list:
     """Each rollout's row written (results.jsonl) and printed as it comes, then the summary
-    (summary.json, summary.md); the rows."""
+    (summary.json, summary.md, summary.png: the rates per category); the rows."""
     done = []
     with (out / 'results.jsonl').open('w') as f:
         for i, row in enumerate(rows):
@@ -234,6 +257,8 @@ def record(rows, total: int, out: Path, command: str) -> list:
     data, text = summary(done, command)
     (out / 'summary.json').write_text(json.dumps(data, indent=1) + '\n')
     (out / 'summary.md').write_text(text)
+    if done:
+        plot_categories(data, out / 'summary.png')
     print(text)
     return done
 
