@@ -71,6 +71,10 @@ def spin(make_node, args=None, *, done=None, errors: tuple = (), name: str = 'no
         code = 1
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except Exception:
+        if rclpy.ok():
+            raise
+        # Ctrl-C shut the context down while a callback ran, and its publish failed: a clean stop
     finally:
         if node is not None:
             node.destroy_node()
