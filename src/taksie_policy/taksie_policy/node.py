@@ -9,7 +9,8 @@ action chunk (or takes the next action of the chunk in force: `execution`), pass
 filter (per-step caps, workspace box, non-finite or absurd actions refused) and publishes a pose
 target on `/target_pose` (`command_mode` pose, CRISP) or a twist on
 `/servo_node/delta_twist_cmds` (twist, MoveIt Servo), and a width on
-`/franka_gripper/width_command` when the gripper command changes. Actions are commanded motion
+`/franka_gripper/width_command` when the gripper command changes (and with the first command
+after every hold). Actions are commanded motion
 (`taksie_learning.episodes`), so a pose target is the previous target moved by the action, its
 lead over the measured pose capped (`SafetyConfig.max_lead`): as Servo integrates twists.
 
@@ -234,6 +235,9 @@ class PolicyNode(Node):
             self.get_logger().info(f'holding: {reason}')
             self.hold_reason = reason
         self.policy.hold(self.width)
+        # the gripper may move while the arm is held (a scene reset, an operator, a set-up that
+        # closes the hand): the first command after a hold is sent whatever was sent before it
+        self.gripper = None
         if not self.streaming:
             return
         self.streaming = False

@@ -129,6 +129,24 @@ def test_streams_clamped_targets_at_the_rate_and_halts_on_estop_and_stale_input(
         rig.close()
 
 
+def test_the_first_command_after_a_hold_sends_the_gripper_again(checkpoint):
+    """While the arm was held the gripper may have been moved (a scene reset opens it): a command
+    unchanged since before the hold still goes out once streaming resumes, and only once."""
+    rig = Rig(checkpoint, control_rate=15.0)
+    try:
+        rig.subgoal.publish(convert.rgb_to_image(FRAME, 0.0, 'cam'))
+        rig.spin_until(lambda: len(rig.targets) >= 3)
+        assert rig.widths == [0.08]
+        rig.estop.publish(Bool(data=True))
+        rig.spin(0.5)
+        held = len(rig.targets)
+        rig.estop.publish(Bool(data=False))
+        rig.spin_until(lambda: len(rig.targets) >= held + 5)
+        assert rig.widths == [0.08, 0.08]
+    finally:
+        rig.close()
+
+
 def test_survives_malformed_messages_and_holds_on_nan_state(checkpoint):
     rig = Rig(checkpoint, input_timeout=0.3)
     try:
