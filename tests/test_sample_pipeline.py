@@ -58,6 +58,9 @@ def test_generator_trains_in_two_stages_on_the_sample_bags_and_resumes(tmp_path)
     wrong = ros2run('taksie_generator', 'train', *common, '--out', tmp_path / 's2', '--stage', '1',
                     '--steps', '4')
     assert wrong.returncode == 1 and 'stage was 2 when the run started' in wrong.stderr
+    other_rule = ros2run('taksie_generator', 'train', *common, '--out', tmp_path / 's2', '--stage', '2',
+                         '--steps', '4', '--keyframe-rule', 'fixed')
+    assert other_rule.returncode == 1 and "keyframes field 'rule' was 'waypoints'" in other_rule.stderr
 
 
 def test_policy_trains_on_the_sample_bags_and_resumes(tmp_path):

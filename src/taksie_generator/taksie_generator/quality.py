@@ -3,9 +3,9 @@
     quality --bags bags/sim --generator checkpoints/generator --baseline out/generator_fixed20
 
 On the held-out demos (the same name-hash split as training), every (current keyframe -> next
-keyframe) pair of the released rule on M is generated as at run time (history of generation
-points, antonym negative prompt, the node's default sampling) and compared with the ground-truth
-keyframe: cosine distance in M (0 = same embedding) and PSNR. References: copying the current
+keyframe) pair of --keyframe-rule (the operator's waypoints by default) is generated as at run
+time (history of generation points, antonym negative prompt, the node's default sampling) and
+compared with the ground-truth keyframe: cosine distance in M (0 = same embedding) and PSNR. References: copying the current
 frame, and the fixed-interval (SuSIE-style) model asked at the same frame with the history it
 would have had (a subgoal every `interval` steps). Also times one subgoal at the node's defaults
 and generates left / right subgoals from the same frames to show the command matters.
@@ -27,7 +27,7 @@ import torch
 from PIL import Image, ImageDraw
 
 from taksie_common.report import mean_ci, table
-from taksie_learning import episodes, representation
+from taksie_learning import episodes, representation, subgoals
 from taksie_learning.checkpoint import CheckpointError
 from taksie_learning.images import resize_frames
 
@@ -86,6 +86,8 @@ def main(argv=None) -> int:
     ap.add_argument('--generator', type=Path, default=Path('checkpoints/generator'))
     ap.add_argument('--baseline', type=Path, default=None, help='the fixed-interval model (train --interval)')
     ap.add_argument('--interval', type=int, default=20, help="the baseline's subgoal interval (steps)")
+    ap.add_argument('--keyframe-rule', choices=subgoals.RULES, default=subgoals.GROUND_TRUTH_RULE,
+                    help='the true subgoals compared with (as the generator was trained: train --keyframe-rule)')
     ap.add_argument('--steps', type=int, default=SamplingConfig.steps, help='DDIM steps')
     ap.add_argument('--seed', type=int, default=0)
     ap.add_argument('--out', type=Path, default=Path('out/generator_quality'))
@@ -100,7 +102,7 @@ def main(argv=None) -> int:
     if not held_out:
         ap.exit(1, 'quality: error: no held-out demos (raise --val-fraction)\n')
     text = text_encoder_for(model.config)
-    data = prepare(held_out, encoder, text, model.config.image_size)
+    data = prepare(held_out, encoder, text, model.config.image_size, rule=args.keyframe_rule)
     pairs = keyframe_pairs(data.keys)
     truth = np.stack([data.frames[p.episode][p.target] for p in pairs])
     current = np.stack([data.frames[p.episode][p.current] for p in pairs])

@@ -7,7 +7,9 @@
 Stage 1 fine-tunes the unconditional model on every demo frame (text, image and progress all
 dropped), which the paper calls key to realism. Stage 2 trains on (current keyframe -> next
 keyframe) pairs with their run-time progress history, co-training the GRU, with InstructPix2Pix
-conditioning dropout. Ground-truth subgoals are the released rule's on M (as `select_subgoals`).
+conditioning dropout. Ground-truth subgoals are picked by --keyframe-rule (`select_subgoals --rule`):
+the operator's waypoints by default, as the policy's ground-truth keyframes; `fixed` with
+--interval gives the SuSIE-style baseline.
 --out gets the published checkpoint (config.json + model.safetensors, parameters in float16);
 the float32 weights, optimizer and run state live in --out/train, and rerunning resumes from them.
 A sample grid (current | generated | ground truth) is written to --out/samples every
@@ -32,7 +34,7 @@ from taksie_learning.text import CLIPText, MiniLMText
 from taksie_learning.training import STATE_FILE, Run, finish
 
 from .data import all_frames, history_batch, keyframe_pairs
-from .model import (GeneratorConfig, build_generator, condition_dropout, images_to_tensor,
+from .model import (PREDICTION_TYPES, GeneratorConfig, build_generator, condition_dropout, images_to_tensor,
                     load_generator, save_generator)
 from .sampling import diffusion_loss, make_scheduler, sample
 
@@ -47,10 +49,14 @@ class TrainConfig:
     sample_every: int = 500
     sample_steps: int = 10
     seed: int = 0
+    keyframe_rule: str = subgoals.GROUND_TRUTH_RULE  # stage 2's subgoals (subgoals.select)
+    interval: int = 20  # the fixed rule's steps between subgoals
 
     def __post_init__(self):
         if self.stage not in (1, 2):
             raise ValueError(f'stage = {self.stage!r} must be 1 or 2')
+        if self.keyframe_rule not in subgoals.RULES:
+            raise ValueError(f'keyframe_rule = {self.keyframe_rule!r} is not one of {subgoals.RULES}')
         for name in ('steps', 'batch', 'checkpoint_every', 'sample_every', 'sample_steps'):
             if getattr(self, name) < 1:
                 raise ValueError(f'{name} = {getattr(self, name)!r} must be at least 1')
@@ -62,19 +68,20 @@ class Data:
     features: list  # per episode float32 (T, F): M's embedding of each frame
     tokens: list  # per episode (L, D) text tokens of the instruction
     masks: list  # per episode (L,)
-    keys: list  # per episode subgoal indices (released rule)
+    keys: list  # per episode subgoal indices (the keyframe rule's)
     instructions: list  # per episode
 
 
-def prepare(eps: list, encoder, text, size: int, *, interval: int = 0) -> Data:
-    """Frames at the generator's size, M's features, tokens, and the subgoal frames: the released
-    rule's on M, or every ``interval`` steps (SuSIE-style) when ``interval`` > 0."""
+def prepare(eps: list, encoder, text, size: int, *, rule: str = subgoals.GROUND_TRUTH_RULE,
+            interval: int = 20) -> Data:
+    """Frames at the generator's size, M's features, tokens, and the subgoal frames picked by
+    ``rule`` (:func:`taksie_learning.subgoals.select`; ``interval`` is the fixed rule's)."""
     frames, features, tokens, masks, keys = [], [], [], [], []
     for ep in tqdm(eps, desc='embedding', unit='demo'):
         frames.append(resize_frames(ep.frames, size))
         emb = encoder.embed(ep.frames)
         features.append(emb.astype(np.float32))
-        keys.append(subgoals.select_fixed(len(emb), interval) if interval else subgoals.select_released(emb))
+        keys.append(subgoals.select(rule, lambda _frames, emb=emb: emb, ep.frames, interval, ep))
         tok, mask = text.encode([ep.instruction])
         tokens.append(tok[0])
         masks.append(mask[0])
@@ -128,6 +135,8 @@ def train(data: Data, cfg: TrainConfig, gcfg: GeneratorConfig, out: Path, *, nul
     run_dir = out / 'train'
     run = Run(run_dir / STATE_FILE, {'train': asdict(cfg)}, seed=cfg.seed)
     run.require('stage', cfg.stage)
+    if cfg.stage == 2:
+        run.require('keyframes', {'rule': cfg.keyframe_rule, 'interval': cfg.interval})
     if run.resumed:
         model = load_generator(run_dir)
         if model.config != gcfg:
@@ -190,11 +199,15 @@ def main(argv=None) -> int:
     ap.add_argument('--sample-every', type=int, default=500)
     ap.add_argument('--checkpoint-every', type=int, default=500)
     ap.add_argument('--size', type=int, default=64, help='image size (px)')
+    ap.add_argument('--prediction', choices=PREDICTION_TYPES, default=None,
+                    help=f'what the UNet predicts (default {GeneratorConfig.prediction_type}; with --init, the '
+                         'init checkpoint\'s, which this must match)')
     ap.add_argument('--channels', type=int_tuple, default=GeneratorConfig.block_out_channels,
                     help='UNet channels per level, comma-separated (default %(default)s)')
-    ap.add_argument('--interval', type=int, default=0,
-                    help='stage 2 subgoals every this many steps (SuSIE-style baseline); '
-                         '0: the released rule on M (TaKSIE)')
+    ap.add_argument('--keyframe-rule', choices=subgoals.RULES, default=subgoals.GROUND_TRUTH_RULE,
+                    help="stage 2's subgoals: the operator's waypoints (default), the released or "
+                         "paper rule on M, or every --interval steps (fixed: the SuSIE-style baseline)")
+    ap.add_argument('--interval', type=int, default=20, help='fixed rule: steps between subgoals')
     ap.add_argument('--pretrained', type=Path, default=None,
                     help='the large configuration: a local diffusers Stable Diffusion 1.5 / '
                          'InstructPix2Pix directory (UNet, VAE and CLIP text encoder from it)')
@@ -203,23 +216,29 @@ def main(argv=None) -> int:
     try:
         cfg = TrainConfig(stage=args.stage, steps=args.steps, batch=args.batch, lr=args.lr,
                           seed=args.seed, sample_every=args.sample_every,
-                          checkpoint_every=args.checkpoint_every)
+                          checkpoint_every=args.checkpoint_every, keyframe_rule=args.keyframe_rule,
+                          interval=args.interval)
         encoder = representation.load_encoder(args.encoder)
+        prediction = {} if args.prediction is None else {'prediction_type': args.prediction}
+        if args.interval < 1:
+            raise ValueError(f'--interval {args.interval} must be at least 1')
+        if args.init is not None and args.prediction is not None:
+            started = load_generator(args.init).config.prediction_type
+            if started != args.prediction:
+                raise ValueError(f'--prediction {args.prediction}: {args.init} predicts {started!r}')
         train_eps, _ = episodes.from_arguments(args, log=lambda m: print(m, file=sys.stderr))
         if args.pretrained is not None:
             text = CLIPText(args.pretrained)
             gcfg = GeneratorConfig(image_size=args.size, feature_dim=encoder.dim, text_dim=text.dim,
-                                   pretrained=str(args.pretrained.resolve()))
+                                   pretrained=str(args.pretrained.resolve()), **prediction)
         else:
             text = MiniLMText()
             gcfg = GeneratorConfig(image_size=args.size, feature_dim=encoder.dim,
-                                   block_out_channels=args.channels)
+                                   block_out_channels=args.channels, **prediction)
     except (episodes.EpisodeError, CheckpointError, ValueError, OSError) as err:
         ap.exit(1, f'train: error: {err}\n')
     null = tuple(v[0] for v in text.encode(['']))
-    if args.interval < 0:
-        ap.exit(1, f'train: error: --interval {args.interval} must be >= 0\n')
-    data = prepare(train_eps, encoder, text, args.size, interval=args.interval)
+    data = prepare(train_eps, encoder, text, args.size, rule=cfg.keyframe_rule, interval=cfg.interval)
     return finish(ap, lambda: train(data, cfg, gcfg, args.out, null=null, init=args.init,
                                     progress=not args.no_progress))
 

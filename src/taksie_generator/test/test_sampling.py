@@ -1,9 +1,11 @@
 """DDIM sampling with three-way guidance, on a tiny model and on stub eps functions."""
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import torch
 
-from taksie_generator.model import SubgoalGenerator
+from taksie_generator.model import PREDICTION_TYPES, SubgoalGenerator, load_generator, save_generator
 from taksie_generator.sampling import (combine_guidance, diffusion_loss, make_scheduler, negative_prompt,
                                        sample)
 
@@ -87,7 +89,9 @@ def test_sample_rejects_mismatched_negative(tiny_config):
         sample(Stub(), make_scheduler(tiny_config), **cond, steps=2)
 
 
-def test_diffusion_loss_trains(tiny_config):
+@pytest.mark.parametrize('kind', PREDICTION_TYPES)
+def test_diffusion_loss_trains(tiny_config, kind):
+    tiny_config = replace(tiny_config, prediction_type=kind)
     torch.manual_seed(0)
     model = SubgoalGenerator(tiny_config)
     sched = make_scheduler(tiny_config)
@@ -107,6 +111,29 @@ def test_diffusion_loss_trains(tiny_config):
         losses.append(loss.item())
     assert np.isfinite(losses).all()
     assert np.mean(losses[-10:]) < np.mean(losses[:10])
+
+
+@pytest.mark.parametrize('kind', ['v_prediction', 'epsilon'])
+def test_an_objective_round_trips_through_its_checkpoint(tiny_config, kind, tmp_path):
+    """A model trained to predict velocity (or noise) is loaded as one: its scheduler reads the
+    network's output as that, and samples are the saved model's."""
+    torch.manual_seed(2)
+    model = SubgoalGenerator(replace(tiny_config, prediction_type=kind)).eval()
+    with torch.no_grad():  # off the zero-initialised output layer
+        for p in model.parameters():
+            p.add_(torch.randn_like(p) * 0.01)
+    save_generator(tmp_path / 'gen', model)
+    loaded = load_generator(tmp_path / 'gen')
+    assert loaded.config.prediction_type == kind
+    assert make_scheduler(loaded.config).config.prediction_type == kind
+    c = conditioning(tiny_config)
+    made = [sample(m, make_scheduler(m.config), c['current'], c['text_tokens'], c['text_mask'], c['negative_tokens'],
+                   c['negative_mask'], c['history'], c['history_len'], steps=3, seed=4) for m in (model, loaded)]
+    assert torch.equal(made[0], made[1])
+    read_as_image = sample(loaded, make_scheduler(replace(loaded.config, prediction_type='sample')), c['current'],
+                           c['text_tokens'], c['text_mask'], c['negative_tokens'], c['negative_mask'], c['history'],
+                           c['history_len'], steps=3, seed=4)
+    assert not torch.equal(made[0], read_as_image)
 
 
 @pytest.mark.parametrize('command, negative', [

@@ -10,7 +10,8 @@ from taksie_generator.train import Data, TrainConfig, train
 from conftest import TINY
 
 
-@pytest.mark.parametrize('bad', [dict(stage=3), dict(steps=0), dict(batch=0), dict(sample_steps=0)])
+@pytest.mark.parametrize('bad', [dict(stage=3), dict(steps=0), dict(batch=0), dict(sample_steps=0),
+                                 dict(keyframe_rule='random')])
 def test_bad_training_options_name_the_field(bad):
     with pytest.raises(ValueError, match=next(iter(bad))):
         TrainConfig(**bad)

@@ -1,10 +1,11 @@
 """`ros2 run taksie_learning select_subgoals`: ground-truth subgoals of every demonstration.
 
     select_subgoals --bags bags --encoder checkpoints/representation --out out/subgoals
-        [--rule released|paper|fixed] [--interval 20] [--no-plots]
+        [--rule waypoints|released|paper|fixed] [--interval 20] [--no-plots]
 
-For each episode (15 Hz): the subgoal frame indices by the chosen rule (TaKSIE's released rule by
-default, the paper-text variant, or SuSIE's fixed interval), written to `subgoals.json`, and a
+For each episode (15 Hz): the subgoal frame indices by the chosen rule (the operator's waypoints
+by default, as the harnesses' ground-truth keyframes and the generator's training pairs; TaKSIE's
+released rule, the paper-text variant, or SuSIE's fixed interval), written to `subgoals.json`, and a
 PNG in the paper's Figure 4 layout (distance curve, LOWESS curve, selected frames and their
 thumbnails). Prints the mean number of subgoals per demo and the mean interval, beside the
 paper's (CALVIN 2.74 and 16.4, real robot 1.6 and 23).
@@ -30,7 +31,7 @@ def main(argv=None) -> int:
     episodes.add_arguments(ap)
     representation.add_arguments(ap)
     ap.add_argument('--out', type=Path, default=Path('out/subgoals'))
-    ap.add_argument('--rule', choices=subgoals.RULES, default='released')
+    ap.add_argument('--rule', choices=subgoals.RULES, default=subgoals.GROUND_TRUTH_RULE)
     ap.add_argument('--interval', type=int, default=20, help='fixed rule: frames between subgoals')
     ap.add_argument('--no-plots', action='store_true')
     args = ap.parse_args(argv)
