@@ -20,8 +20,9 @@ class Method:
 
 
 FIXED = {'delta': 1.0, 'lambda': 20}  # never "reached": a new subgoal every 20 steps (SuSIE)
-# The paper's lambda = 20 fits its 16-step keyframe intervals; the released rule gives ours a median
-# interval of 56 steps (p75 94) on these demos, so a subgoal may be held 60 steps before a new one.
+# The paper's lambda = 20 fits its 16-step keyframe intervals. Ours, the operator's waypoints on the
+# held-out demos, are a median 25 steps apart (p90 39, p95 44, longest 64): a subgoal may be held 60
+# steps before a new one (timeouts alone at lambda 20 completed 20 of 35 lifts against 24; README).
 PROGRESS = {'lambda': 60}
 METHODS = {m.name: m for m in (
     Method('taksie', 'TaKSIE: progress keyframes, evaluator, progress encoder, negative prompts',
