@@ -57,7 +57,7 @@ class TrainConfig:
             raise ValueError(f'stage = {self.stage!r} must be 1 or 2')
         if self.keyframe_rule not in subgoals.RULES:
             raise ValueError(f'keyframe_rule = {self.keyframe_rule!r} is not one of {subgoals.RULES}')
-        for name in ('steps', 'batch', 'checkpoint_every', 'sample_every', 'sample_steps'):
+        for name in ('steps', 'batch', 'checkpoint_every', 'sample_every', 'sample_steps', 'interval'):
             if getattr(self, name) < 1:
                 raise ValueError(f'{name} = {getattr(self, name)!r} must be at least 1')
 
@@ -220,8 +220,6 @@ def main(argv=None) -> int:
                           interval=args.interval)
         encoder = representation.load_encoder(args.encoder)
         prediction = {} if args.prediction is None else {'prediction_type': args.prediction}
-        if args.interval < 1:
-            raise ValueError(f'--interval {args.interval} must be at least 1')
         if args.init is not None and args.prediction is not None:
             started = load_generator(args.init).config.prediction_type
             if started != args.prediction:
