@@ -5,9 +5,9 @@
 On the held-out demos (the same name-hash split as training), every (current keyframe -> next
 keyframe) pair of --keyframe-rule (the operator's waypoints by default) is generated as at run
 time (history of generation points, antonym negative prompt, the node's default sampling) and
-compared with the ground-truth keyframe: cosine distance in M (0 = same embedding) and PSNR. References: copying the current
-frame, and the fixed-interval (SuSIE-style) model asked at the same frame with the history it
-would have had (a subgoal every `interval` steps). Also times one subgoal at the node's defaults
+compared with the ground-truth keyframe: cosine distance in M (0 = same embedding) and PSNR.
+References: copying the current frame, and the fixed-interval (SuSIE-style) model asked at the
+same frame with the history it would have had (a subgoal every `interval` steps). Also times one subgoal at the node's defaults
 and generates left / right subgoals from the same frames to show the command matters.
 
 Writes --out/quality.json, quality.md, grid.png (current | TaKSIE | fixed-interval | truth) and
