@@ -72,6 +72,8 @@ class Setup:
     interval: int = 16
     image_delay: int = 0  # control steps the policy's camera frames lag the arm's state
     planner: SubgoalPlanner | None = None  # goals 'generated'
+    command_delay: int = 0  # physics ticks from the observation to its command taking effect (the
+    # graph's inference and delivery time); the previous command stays in force meanwhile
 
 
 def run_prelude(bridge: Bridge, operator: Operator, ticks: int) -> bool:
@@ -156,7 +158,7 @@ def rollout(s: Setup, demo: episodes.Episode, keyframes: np.ndarray | None) -> d
                 wrist = world.render_wrist() if s.policy.uses_wrist else None
                 wrists.append(wrist)
                 cmd = s.policy.step(frames[0], pos, quat, goal=goal, arm_q=world.arm_q(), width=world.gripper_width(),
-                                    wrist=wrists[0])
+                                    wrist=wrists[0], stamp=bridge.time)
                 target, tquat, grip = cmd.position, cmd.orientation, cmd.gripper
         except UnsafeAction:  # as the node: hold where the arm is and start over
             refused += 1
@@ -164,9 +166,10 @@ def rollout(s: Setup, demo: episodes.Episode, keyframes: np.ndarray | None) -> d
             if s.policy is not None:
                 s.policy.hold(world.gripper_width())
             reference = bridge.tcp_pose() if s.integrate else None
-        bridge.command_pose(target, tquat, 'base')
-        bridge.command_gripper(0.08 if grip > 0 else 0.0)
-        for _ in range(ticks):
+        for tick in range(ticks):
+            if tick == min(s.command_delay, ticks - 1):
+                bridge.command_pose(target, tquat, 'base')
+                bridge.command_gripper(0.08 if grip > 0 else 0.0)
             bridge.step()
             force = max(force, world.external_force())
             if bridge.mode is Mode.REFLEX:
@@ -290,7 +293,7 @@ def _init_worker(args) -> None:
     evaluator = (ProgressEvaluator(encoder, EvaluatorConfig(delta=args.delta, lam=args.lam, control_rate=CONTROL_RATE))
                  if encoder is not None else None)
     _WORKER['setup'] = Setup(bridge, args.goals, policy, evaluator, encoder, args.steps, safety, args.integrate,
-                             args.keyframe_rule, args.interval, args.image_delay, planner)
+                             args.keyframe_rule, args.interval, args.image_delay, planner, args.command_delay)
 
 
 def _run_one(demo: episodes.Episode) -> dict:
@@ -335,6 +338,9 @@ def main(argv=None) -> int:
     ap.add_argument('--interval', type=int, default=16, help='fixed keyframe rule: frames between keyframes')
     ap.add_argument('--image-delay', type=int, default=0, metavar='STEPS',
                     help='the policy sees camera frames this many control steps old (the latency of a graph)')
+    ap.add_argument('--command-delay', type=int, default=0, metavar='TICKS',
+                    help='physics ticks (240 Hz) from the observation to its command taking effect, at most one '
+                         'control step (the graph\'s inference and delivery time)')
     ap.add_argument('--tasks', default='', help='comma-separated task names (default: all)')
     ap.add_argument('--per-task', type=int, default=4, help='demos per task (0: all)')
     ap.add_argument('--steps', type=int, default=360)
@@ -372,6 +378,8 @@ def main(argv=None) -> int:
         ap.exit(2, 'sim_check: error: --workers must be at least 1\n')
     if args.image_delay < 0:
         ap.exit(2, 'sim_check: error: --image-delay must be >= 0\n')
+    if not 0 <= args.command_delay < round(BridgeConfig.physics_rate / CONTROL_RATE):
+        ap.exit(2, 'sim_check: error: --command-delay must lie in [0, one control step of physics ticks)\n')
     if args.interval < 1:
         ap.exit(2, 'sim_check: error: --interval must be at least 1\n')
     try:

@@ -66,6 +66,23 @@ def test_the_policy_sees_frames_as_old_as_the_image_delay(bridge, delay, monkeyp
     assert not np.array_equal(rendered[1], rendered[4])  # the frames differ: the arm moves
 
 
+def test_a_command_takes_effect_the_command_delay_after_its_observation(bridge, monkeypatch):
+    demo = SimpleNamespace(metadata={'task': 'open_drawer', 'seed': 3}, name='d', frames=np.zeros((2, 96, 96, 3), np.uint8),
+                           ee_pose=np.zeros((2, 7)), actions=np.zeros((1, 7)))
+    command_pose = bridge.command_pose
+    lags = {}
+    for delay in (0, 5):
+        observed, commanded = [], []
+        render = bridge.world.render
+        monkeypatch.setattr(bridge.world, 'render', lambda: (observed.append(bridge.time), render())[1])
+        monkeypatch.setattr(bridge, 'command_pose', lambda *a: (commanded.append(bridge.time), command_pose(*a))[1])
+        rollout(Setup(bridge, 'final', Recorder(), None, None, 4, SafetyConfig(), True, command_delay=delay), demo, None)
+        monkeypatch.undo()
+        lags[delay] = np.array(commanded[-4:]) - np.array(observed[-4:])
+    np.testing.assert_allclose(lags[0], 0.0, atol=1e-9)
+    np.testing.assert_allclose(lags[5], 5 * bridge.dt, atol=1e-9)
+
+
 def test_counts_carry_wilson_intervals():
     rows = [{'success': s} for s in [True] * 8 + [False] * 2]
     c = counts(rows)

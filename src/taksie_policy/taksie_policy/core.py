@@ -300,7 +300,10 @@ class PolicyStep:
     twists; without (twists), it moves the measured pose. :meth:`hold` forgets the buffered chunks
     and the target chain, as after a hold or at the start of a rollout. Raises
     :class:`UnsafeAction`: the caller holds the arm. A model whose state holds the TCP's motion
-    gets it from the measured pose of the previous step (none after a hold: the arm is at rest).
+    gets it from the measured pose of the previous step (none after a hold: the arm is at rest),
+    scaled to one control step by the poses' ``stamp`` when given: a node wakes late or reads a pose
+    older than its tick, and the motion over 0.04-0.1 s would otherwise read as the motion of one
+    1/15 s step (the graph's lifts failed on it: README, eleventh round).
     """
 
     def __init__(self, runner: PolicyRunner, safety: SafetyConfig = SafetyConfig(), *, chain: bool = True) -> None:
@@ -308,7 +311,8 @@ class PolicyStep:
         self.safety = safety
         self.chain = chain
         self.reference = None
-        self.previous = None  # the measured TCP pose of the last step, for the motion state
+        self.previous = None  # the measured TCP pose of the last step and its stamp, for the motion state
+        self.motion = np.zeros(6)  # the last motion state, kept while the pose has not been updated
 
     @property
     def uses_state(self) -> bool:
@@ -324,19 +328,35 @@ class PolicyStep:
         self.runner.reset(None if width is None else gripper_state(width))
         self.reference = None
         self.previous = None
+        self.motion = np.zeros(6)
 
     def step(self, frame: np.ndarray, pos: np.ndarray, quat: np.ndarray, *, goal: np.ndarray | None = None,
              text: np.ndarray | None = None, arm_q: np.ndarray | None = None,
-             width: float | None = None, wrist: np.ndarray | None = None) -> Command:
+             width: float | None = None, wrist: np.ndarray | None = None, stamp: float | None = None) -> Command:
+        """The command for this control step; ``stamp`` (s) is when ``pos, quat`` was measured."""
         state = None
         if self.uses_state:
             motion = None
             if self.runner.model.config.state_dim == MOTION_STATE_DIM:
-                motion = tcp_motion(self.previous, pos, quat)
+                motion = self._motion(pos, quat, stamp)
             state = robot_state(arm_q, width, motion)
-        self.previous = (np.asarray(pos, np.float64), np.asarray(quat, np.float64))
+        self.previous = (np.asarray(pos, np.float64), np.asarray(quat, np.float64), stamp)
         action = self.runner.act(frame, goal, text, state, wrist if self.uses_wrist else None)
         target, tquat, grip, clamped = safe_target(action, pos, quat, self.safety, self.reference)
         if self.chain:
             self.reference = (target, tquat)
         return Command(target, tquat, grip, clamped)
+
+    def _motion(self, pos: np.ndarray, quat: np.ndarray, stamp: float | None) -> np.ndarray:
+        """The TCP's motion since the previous step, per control step of the model's rate."""
+        if self.previous is None:
+            motion = np.zeros(6)  # after a hold: the arm is at rest
+        elif stamp is None or self.previous[2] is None:
+            motion = tcp_motion(self.previous[:2], pos, quat)
+        elif stamp - self.previous[2] <= 0.0:  # the same measurement again: nothing new to tell
+            return self.motion
+        else:
+            period = 1.0 / self.runner.model.config.control_rate
+            motion = tcp_motion(self.previous[:2], pos, quat) * (period / (stamp - self.previous[2]))
+        self.motion = motion
+        return motion

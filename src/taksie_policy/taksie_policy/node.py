@@ -88,7 +88,7 @@ class PolicyNode(Node):
         if abs(self.rate - trained_at) > 1e-6:
             raise ValueError(f'control_rate: {self.rate} Hz, but {p["checkpoint"]} was trained on actions '
                              f'labelled at {trained_at} Hz (each action is one step\'s motion)')
-        self.frame = self.goal = self.instruction = self.instruction_embedding = self.pose = None
+        self.frame = self.goal = self.instruction = self.instruction_embedding = self.pose = self.pose_stamp = None
         self.arm_q = self.width = self.wrist = None
         self.uses_state = bool(self.runner.model.config.state_dim)
         self.seen = {'camera': None, 'joint_states': None, 'pose': None}  # receive times (s)
@@ -185,6 +185,7 @@ class PolicyNode(Node):
             self.get_logger().error(f'pose rejected: {pos} {quat}', throttle_duration_sec=1.0)
             return
         self.pose = (pos, quat)
+        self.pose_stamp = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
         self.seen['pose'] = self.now()
 
     def _on_subgoal(self, msg: Image) -> None:
@@ -258,7 +259,7 @@ class PolicyNode(Node):
         pos, quat = self.pose
         try:
             cmd = self.policy.step(self.frame, pos, quat, goal=goal, text=text, arm_q=self.arm_q, width=self.width,
-                                   wrist=self.wrist)
+                                   wrist=self.wrist, stamp=self.pose_stamp)
         except UnsafeAction as err:
             self.stats['refused'] += 1
             self.get_logger().error(f'unsafe model output refused: {err}', throttle_duration_sec=1.0)

@@ -251,6 +251,23 @@ def test_the_motion_state_is_the_last_measured_step_and_zero_after_a_hold():
         PolicyConfig(state_dim=9)
 
 
+def test_the_motion_state_is_scaled_to_one_control_step_by_the_poses_stamps():
+    model = build_policy(PolicyConfig(**TINY, state_dim=MOTION_STATE_DIM))
+    model.set_statistics(np.random.default_rng(1).normal(0, 0.001, (100, 7)), np.ones((100, MOTION_STATE_DIM)))
+    seen = []
+    encode = model.encode
+    model.encode = lambda *a: (seen.append(a[3][0].numpy().copy()), encode(*a))[1]
+    step = PolicyStep(PolicyRunner(model, execution='latest'))
+    quat, q, period = np.array([0.0, 0.0, 0.0, 1.0]), np.zeros(7), 1.0 / model.config.control_rate
+    for pos, stamp in (([0.40, 0.0, 0.2], 1.0), ([0.42, 0.0, 0.2], 1.0 + 2 * period),  # a late wake-up
+                       ([0.42, 0.0, 0.2], 1.0 + 2 * period),  # no new pose since: the same motion
+                       ([0.43, 0.0, 0.2], 1.0 + 2.5 * period)):  # a pose newer than the tick
+        step.step(FRAMES[0], np.array(pos), quat, goal=FRAMES[1], arm_q=q, width=0.08, stamp=stamp)
+    np.testing.assert_allclose(seen[1][STATE_DIM:STATE_DIM + 3], [0.01, 0.0, 0.0], atol=1e-9)
+    np.testing.assert_allclose(seen[2][STATE_DIM:STATE_DIM + 3], [0.01, 0.0, 0.0], atol=1e-9)
+    np.testing.assert_allclose(seen[3][STATE_DIM:STATE_DIM + 3], [0.02, 0.0, 0.0], atol=1e-9)
+
+
 def test_training_episodes_hold_the_final_state_at_rest():
     t = 6
     pose = np.tile([0.4, 0.0, 0.2, 0.0, 0.0, 0.0, 1.0], (t, 1))
