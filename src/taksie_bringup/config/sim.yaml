@@ -22,7 +22,8 @@ nodes:
     parameters:
       use_sim_time: true
       encoder: checkpoints/representation
-      lambda: 60  # our keyframes are a median 56 steps apart (the paper's 20 fits its 16)
+      lambda: 30  # as evaluate's taksie (methods.GENERATED): generated subgoals one waypoint
+      delta: 0.98  # interval ahead (26 steps; the paper's 20 fits its 16); README, the generator
   - name: policy
     package: taksie_policy
     executable: node

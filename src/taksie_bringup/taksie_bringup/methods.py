@@ -24,9 +24,14 @@ FIXED = {'delta': 1.0, 'lambda': 20}  # never "reached": a new subgoal every 20 
 # held-out demos, are a median 25 steps apart (p90 39, p95 44, longest 64): a subgoal may be held 60
 # steps before a new one (timeouts alone at lambda 20 completed 20 of 35 lifts against 24; README).
 PROGRESS = {'lambda': 60}
+# Generated subgoals: one interval ahead (the waypoints' mean, 26 steps), a new one every 30 steps
+# unless one is reached at 0.98. At delta 0.96 a subgoal close to the current frame counted as
+# reached at once (a median 21 subgoals in a failed rollout); `sim_check --goals generated` on 68
+# held-out starts: lambda 60 / delta 0.96 39, 0.98 40, 0.99 39, lambda 30 / delta 0.98 44 (README).
+GENERATED = {'lambda': 30, 'delta': 0.98}
 METHODS = {m.name: m for m in (
     Method('taksie', 'TaKSIE: progress keyframes, evaluator, progress encoder, negative prompts',
-           'generated', {}, PROGRESS),
+           'generated', {}, GENERATED),
     Method('fixed20', 'SuSIE-style: fixed-interval generator, a subgoal every 20 steps', 'generated',
            {'checkpoint': 'checkpoints/generator_fixed20'}, FIXED),
     Method('gt_subgoals', "ground-truth subgoals: the demo's keyframes, advanced by the evaluator",
@@ -37,9 +42,9 @@ METHODS = {m.name: m for m in (
     Method('no_evaluator', 'TaKSIE without the progress evaluator: a new subgoal every 20 steps',
            'generated', {}, FIXED),
     Method('no_progress', 'TaKSIE without the progress encoder (empty history)', 'generated',
-           {'progress': False}, PROGRESS),
+           {'progress': False}, GENERATED),
     Method('no_negative', 'TaKSIE without negative prompts', 'generated', {'negative_prompts': False},
-           PROGRESS),
+           GENERATED),
 )}
 
 

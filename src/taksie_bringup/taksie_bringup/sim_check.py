@@ -51,6 +51,8 @@ from taksie_sim_bridge.world import CameraSpec, WristCameraSpec
 
 from taksie_common.report import rate_cell, table, wilson
 
+from .methods import GENERATED, PROGRESS
+
 CONTROL_RATE = contract.CONTROL_RATE
 SETTLE_TICKS = 48  # 0.2 s at 240 Hz, as the operator's SETTLE_START
 PRELUDE_STEPS = 450  # control steps the operator may take to grasp the block (its own MAX_STEPS)
@@ -306,6 +308,14 @@ def _run_one(demo: episodes.Episode) -> dict:
     return row
 
 
+def evaluator_settings(goals: str, lam: int | None = None, delta: float | None = None) -> tuple[int, float]:
+    """(lambda, delta) for ``goals``: those given, else those of `evaluate`'s method with these goals
+    (generated: taksie's; keyframes: gt_subgoals')."""
+    method = GENERATED if goals == 'generated' else PROGRESS
+    return (method['lambda'] if lam is None else lam,
+            method.get('delta', EvaluatorConfig.delta) if delta is None else delta)
+
+
 def choose(eps: list, wanted: set, per_task: int) -> list:
     """The demos to roll out from: each task's first ``per_task`` by name (0: all)."""
     counts_, demos = {}, []
@@ -330,9 +340,12 @@ def main(argv=None) -> int:
                     help='generated goals: the subgoal generator checkpoint (trained with --encoder)')
     ap.add_argument('--generator-steps', type=int, default=SamplingConfig.steps,
                     help='generated goals: DDIM steps per subgoal, as the generator node\'s steps')
-    ap.add_argument('--lambda', dest='lam', type=int, default=60, help='steps a keyframe may be held')
-    ap.add_argument('--delta', type=float, default=EvaluatorConfig.delta,
-                    help='similarity in M at which a keyframe counts as reached (1: never, only --lambda advances)')
+    ap.add_argument('--lambda', dest='lam', type=int,
+                    help=f'steps a subgoal may be held (default: as evaluate\'s gt_subgoals, {PROGRESS["lambda"]}; '
+                         f'generated: as its taksie, {GENERATED["lambda"]})')
+    ap.add_argument('--delta', type=float,
+                    help=f'similarity in M at which a subgoal counts as reached (1: never, only --lambda advances; '
+                         f'default {EvaluatorConfig.delta}, generated: {GENERATED["delta"]})')
     ap.add_argument('--keyframe-rule', choices=subgoals.RULES, default=subgoals.GROUND_TRUTH_RULE,
                     help='keyframes: how a demo\'s keyframes are picked (select_subgoals --rule)')
     ap.add_argument('--interval', type=int, default=16, help='fixed keyframe rule: frames between keyframes')
@@ -382,6 +395,7 @@ def main(argv=None) -> int:
         ap.exit(2, 'sim_check: error: --command-delay must lie in [0, one control step of physics ticks)\n')
     if args.interval < 1:
         ap.exit(2, 'sim_check: error: --interval must be at least 1\n')
+    args.lam, args.delta = evaluator_settings(args.goals, args.lam, args.delta)
     try:
         EvaluatorConfig(delta=args.delta, lam=args.lam)
     except ValueError as err:

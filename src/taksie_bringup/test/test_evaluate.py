@@ -1,14 +1,16 @@
 """The evaluation's bookkeeping: methods, graphs, intervals, the report."""
 import argparse
+from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
 import pytest
+import yaml
 
 from taksie_bringup.evaluate import parse_shard, row_key
 from taksie_bringup.evaluation_report import plot_chains, report
 from taksie_bringup.experimenter import Chain, chain_seeds, demo_goals
-from taksie_bringup.methods import METHODS, method_graph
+from taksie_bringup.methods import GENERATED, METHODS, method_graph
 
 
 def test_every_method_builds_its_graph():
@@ -21,6 +23,12 @@ def test_every_method_builds_its_graph():
     assert method_graph(METHODS['lcbc'], 96, 1.0)[-1].parameters['checkpoint'] == 'checkpoints/policy_lcbc'
     g = method_graph(METHODS['taksie'], 64, 2.0, {'policy.command_mode': 'twist'})
     assert g[0].parameters['camera_width'] == 64 and g[-1].parameters['command_mode'] == 'twist'
+
+
+def test_the_shipped_graph_runs_the_evaluator_as_evaluates_taksie():
+    graph = yaml.safe_load((Path(__file__).parents[1] / 'config' / 'sim.yaml').read_text())
+    evaluator = next(n for n in graph['nodes'] if n['name'] == 'evaluator')['parameters']
+    assert {k: evaluator[k] for k in GENERATED} == GENERATED == METHODS['taksie'].evaluator
 
 
 def test_report_counts_successes_per_method_and_task():

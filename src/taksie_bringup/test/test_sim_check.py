@@ -4,7 +4,8 @@ import pytest
 
 from types import SimpleNamespace
 
-from taksie_bringup.sim_check import Setup, counts, rollout, start
+from taksie_bringup.methods import GENERATED, METHODS, PROGRESS
+from taksie_bringup.sim_check import Setup, counts, evaluator_settings, rollout, start
 from taksie_common import tasks
 from taksie_policy.core import Command, SafetyConfig
 from taksie_sim_bridge.core import Bridge, BridgeConfig
@@ -81,6 +82,13 @@ def test_a_command_takes_effect_the_command_delay_after_its_observation(bridge, 
         lags[delay] = np.array(commanded[-4:]) - np.array(observed[-4:])
     np.testing.assert_allclose(lags[0], 0.0, atol=1e-9)
     np.testing.assert_allclose(lags[5], 5 * bridge.dt, atol=1e-9)
+
+
+def test_the_evaluator_defaults_are_those_of_evaluates_methods():
+    assert METHODS['taksie'].evaluator is GENERATED and METHODS['gt_subgoals'].evaluator is PROGRESS
+    assert evaluator_settings('generated') == (GENERATED['lambda'], GENERATED['delta'])
+    assert evaluator_settings('keyframes') == (PROGRESS['lambda'], 0.96)
+    assert evaluator_settings('generated', lam=45, delta=0.9) == (45, 0.9)
 
 
 def test_counts_carry_wilson_intervals():
