@@ -303,7 +303,7 @@ class PolicyStep:
     gets it from the measured pose of the previous step (none after a hold: the arm is at rest),
     scaled to one control step by the poses' ``stamp`` when given: a node wakes late or reads a pose
     older than its tick, and the motion over 0.04-0.1 s would otherwise read as the motion of one
-    1/15 s step (the graph's lifts failed on it: README, eleventh round).
+    1/15 s step (it cost the graph lifts: README, the policy's eleventh round).
     """
 
     def __init__(self, runner: PolicyRunner, safety: SafetyConfig = SafetyConfig(), *, chain: bool = True) -> None:
