@@ -330,7 +330,7 @@ def choose(eps: list, wanted: set, per_task: int) -> list:
     return demos
 
 
-def main(argv=None) -> int:
+def parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     ap.add_argument('--demos', type=Path, default=Path('bags/eval'))
     ap.add_argument('--goals', choices=('keyframes', 'final', 'replay', 'generated'), default='final')
@@ -379,6 +379,11 @@ def main(argv=None) -> int:
     ap.add_argument('--stiffness', type=float, default=ImpedanceGains.stiffness,
                     help='impedance stiffness (N/m)')
     ap.add_argument('--out', type=Path, default=Path('out/sim_check'))
+    return ap
+
+
+def main(argv=None) -> int:
+    ap = parser()
     args = ap.parse_args(argv)
     command = 'sim_check ' + ' '.join(sys.argv[1:] if argv is None else argv)
     wanted = set(args.tasks.split(',')) - {''}
