@@ -230,13 +230,19 @@ def test_policy_step_chains_targets_and_a_hold_starts_over(tiny_config):
     assert twist.reference is None  # twists move the measured pose, Servo integrates
 
 
-def test_the_motion_state_is_the_last_measured_step_and_zero_after_a_hold():
+def motion_step() -> tuple[PolicyStep, list]:
+    """A PolicyStep over a tiny motion-state model, and the list of the raw states it encodes."""
     model = build_policy(PolicyConfig(**TINY, state_dim=MOTION_STATE_DIM))
     model.set_statistics(np.random.default_rng(1).normal(0, 0.001, (100, 7)), np.ones((100, MOTION_STATE_DIM)))
     seen = []
     encode = model.encode
     model.encode = lambda *a: (seen.append(a[3][0].numpy().copy()), encode(*a))[1]
     step = PolicyStep(PolicyRunner(model, execution='latest'))
+    return step, seen
+
+
+def test_the_motion_state_is_the_last_measured_step_and_zero_after_a_hold():
+    step, seen = motion_step()
     quat = np.array([0.0, 0.0, 0.0, 1.0])
     turned = geometry.mul(geometry.from_rotvec(np.array([0.0, 0.0, 0.05])), quat)
     q = np.zeros(7)
@@ -252,13 +258,8 @@ def test_the_motion_state_is_the_last_measured_step_and_zero_after_a_hold():
 
 
 def test_the_motion_state_is_scaled_to_one_control_step_by_the_poses_stamps():
-    model = build_policy(PolicyConfig(**TINY, state_dim=MOTION_STATE_DIM))
-    model.set_statistics(np.random.default_rng(1).normal(0, 0.001, (100, 7)), np.ones((100, MOTION_STATE_DIM)))
-    seen = []
-    encode = model.encode
-    model.encode = lambda *a: (seen.append(a[3][0].numpy().copy()), encode(*a))[1]
-    step = PolicyStep(PolicyRunner(model, execution='latest'))
-    quat, q, period = np.array([0.0, 0.0, 0.0, 1.0]), np.zeros(7), 1.0 / model.config.control_rate
+    step, seen = motion_step()
+    quat, q, period = np.array([0.0, 0.0, 0.0, 1.0]), np.zeros(7), 1.0 / step.runner.model.config.control_rate
     for pos, stamp in (([0.40, 0.0, 0.2], 1.0), ([0.42, 0.0, 0.2], 1.0 + 2 * period),  # a late wake-up
                        ([0.42, 0.0, 0.2], 1.0 + 2 * period),  # no new pose since: the same motion
                        ([0.43, 0.0, 0.2], 1.0 + 2.5 * period)):  # a pose newer than the tick
