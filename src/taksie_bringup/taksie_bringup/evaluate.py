@@ -20,8 +20,8 @@ Results go to --out/<method>/results.jsonl (single tasks) and chains.jsonl, one 
 chain; a rerun skips what is already there, except rollouts flagged as invalid (the policy's
 commands below 90 % of 15 Hz: `validity`), which run again up to 3 tries; the report counts each
 rollout's last try and says how many were rerun. `--workers N` runs N graphs at once, each on its own ROS
-domain and with every N-th rollout. --out/report.md holds the tables, chains.png the success
-against chain position. `--record` also writes each rollout as a bag (camera, subgoals, commands,
+domain and with every N-th rollout. --out/report.md holds the tables (the paper's numbers beside),
+chains.png the success against chain position, comparison.json the per-method summary. `--record` also writes each rollout as a bag (camera, subgoals, commands,
 progress) and a filmstrip.
 """
 from __future__ import annotations
@@ -44,7 +44,7 @@ from taksie_common import tasks
 from taksie_learning import episodes, representation, subgoals
 from taksie_sim_bridge.client import Driver
 
-from .evaluation_report import plot_chains, report
+from .evaluation_report import comparison, plot_chains, report
 from .experimenter import Chain, Experimenter, Rollout, RolloutRecorder, chain_seeds, run_chain, run_rollout
 from .filmstrip import filmstrip
 from .methods import CHAIN_GOALS, CHAIN_LENGTH, METHODS, Method, method_graph
@@ -256,7 +256,8 @@ def single_rollouts(eps: list, wanted: set, per_task: int) -> tuple[list, dict, 
 
 
 def write_report(args, names: list, argv: list) -> str:
-    """--out/report.md (the tables, the chain plot, the command) and report.json from the results."""
+    """--out/report.md (the tables, the chain plot, the command), report.json (every row) and
+    comparison.json (per method: successes, rollouts, chains and chain success) from the results."""
     results, chain_results, reruns = {}, {}, {}
     for n in names:
         results[n], single = last_tries(read_results(args.out / n / 'results.jsonl'), row_key)
@@ -269,6 +270,8 @@ def write_report(args, names: list, argv: list) -> str:
     text += f'\nMade by: `evaluate {" ".join(argv)}`\n'
     (args.out / 'report.md').write_text(text)
     (args.out / 'report.json').write_text(json.dumps({'single': results, 'chains': chain_results}, indent=1) + '\n')
+    summary = comparison(results, chain_results, f'tools/ros2run taksie_bringup evaluate {" ".join(argv)}')
+    (args.out / 'comparison.json').write_text(json.dumps(summary, indent=1) + '\n')
     return text
 
 

@@ -274,7 +274,8 @@ _WORKER: dict = {}
 def make_planner(args, encoder) -> SubgoalPlanner:
     """The generator's planner for ``--goals generated``, as the generator node builds it."""
     model = load_generator(args.generator)
-    return SubgoalPlanner(model, encoder, text_encoder_for(model.config), SamplingConfig(steps=args.generator_steps))
+    return SubgoalPlanner(model, encoder, text_encoder_for(model.config), SamplingConfig(
+        steps=args.generator_steps, text_scale=args.text_scale, image_scale=args.image_scale))
 
 
 def _init_worker(args) -> None:
@@ -340,6 +341,10 @@ def parser() -> argparse.ArgumentParser:
                     help='generated goals: the subgoal generator checkpoint (trained with --encoder)')
     ap.add_argument('--generator-steps', type=int, default=SamplingConfig.steps,
                     help='generated goals: DDIM steps per subgoal, as the generator node\'s steps')
+    ap.add_argument('--text-scale', type=float, default=SamplingConfig.text_scale,
+                    help='generated goals: text guidance scale, as the generator node\'s text_scale')
+    ap.add_argument('--image-scale', type=float, default=SamplingConfig.image_scale,
+                    help='generated goals: image guidance scale, as the generator node\'s image_scale')
     ap.add_argument('--lambda', dest='lam', type=int,
                     help=f'steps a subgoal may be held (default: as evaluate\'s gt_subgoals, {PROGRESS["lambda"]}; '
                          f'generated: as its taksie, {GENERATED["lambda"]})')

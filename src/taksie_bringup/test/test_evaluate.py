@@ -8,7 +8,7 @@ import pytest
 import yaml
 
 from taksie_bringup.evaluate import parse_shard, row_key
-from taksie_bringup.evaluation_report import plot_chains, report
+from taksie_bringup.evaluation_report import comparison, plot_chains, report
 from taksie_bringup.experimenter import Chain, chain_seeds, demo_goals
 from taksie_bringup.methods import GENERATED, METHODS, method_graph
 
@@ -56,6 +56,34 @@ def test_chain_report_counts_tasks_in_a_row_and_average_length(tmp_path):
     assert '| 2.00 |' in text
     assert plot_chains(chains, tmp_path / 'chains.png').stat().st_size > 1000
     assert plot_chains({'taksie': []}, tmp_path / 'none.png') is None
+
+
+def test_report_has_a_row_per_task_category_and_the_papers_figures_beside():
+    class Args:
+        steps, demos = 360, 'bags/eval'
+    rows = {'taksie': [{'task': 'lift_red_block_table', 'success': True}, {'task': 'lift_blue_block_slider', 'success': False},
+                       {'task': 'turn_on_led', 'success': True}],
+            'lcbc': [{'task': 'lift_red_block_table', 'success': False}]}
+    chains = {'fixed20': [{'chain': 1, 'completed': 2}]}
+    text = report(rows, Args, chains)
+    # both lifts in one category row; lcbc ran no led task
+    assert '| lift | 1 / 2 (50.0 %, 9.5-90.5 %) | 0 / 1 (0.0 %, ' in text
+    assert '| led | 1 / 1 (100.0 %, 20.7-100.0 %) | - |' in text
+    assert '| 86.8 % |' in text and '| 0 | - |' in text  # the paper's TaKSIE; lcbc has no single-task figure
+    assert '| fixed20 | SuSIE (fixed interval) | 87.7 % |' in text
+
+
+def test_the_comparison_summary_counts_single_tasks_and_chains_per_method():
+    rows = {'taksie': [{'task': 'open_drawer', 'success': True}, {'task': 'turn_on_led', 'success': False}],
+            'gt_final': [], 'lcbc': []}
+    chains = {'taksie': [{'chain': 1, 'completed': 0}, {'chain': 2, 'completed': 3}, {'chain': 3, 'completed': 5}],
+              'lcbc': [{'chain': 1, 'completed': 1}]}
+    summary = comparison(rows, chains, 'evaluate --chains 3')
+    assert summary == {
+        'taksie': {'successes': 1, 'rollouts': 2, 'chains': 3, 'chain_success': [2, 2, 2, 1, 1],
+                   'command': 'evaluate --chains 3'},
+        'lcbc': {'successes': 0, 'rollouts': 0, 'chains': 1, 'chain_success': [1, 0, 0, 0, 0],
+                 'command': 'evaluate --chains 3'}}
 
 
 def test_chain_seeds_are_stable_and_distinct_and_rows_keyed():

@@ -8,3 +8,4 @@ evaluator:
     kind: "pixels"  # without encoder: pixels, or r3m / liv with weights
     weights: ""  # published R3M or LIV .pt file
     image_topic: "/camera/color/image_raw"
+    threads: 1  # torch CPU threads (0: torch's default)

@@ -10,6 +10,7 @@ pixels / r3m / liv with `weights` (a published .pt file).
 
 import json
 
+import torch
 from rclpy.node import Node
 from sensor_msgs.msg import Image
 from std_msgs.msg import Float32, String
@@ -32,6 +33,8 @@ PARAMETERS = {
     'kind': ('pixels', text_param('without encoder: pixels, or r3m / liv with weights')),
     'weights': ('', text_param('published R3M or LIV .pt file (kind r3m / liv)')),
     'image_topic': (c.CAMERA_IMAGE.topic, text_param('camera image topic')),
+    'threads': (1, int_param(0, 256, 'torch CPU threads for the embedding; 0 keeps torch\'s default (every core, '
+                                    'whose idle threads spin beside the policy on a 2-core machine)')),
 }
 
 
@@ -45,6 +48,8 @@ class EvaluatorNode(Node):
     def __init__(self, **kwargs):
         super().__init__('evaluator', **kwargs)
         p = declare_parameters(self, PARAMETERS)
+        if p['threads']:
+            torch.set_num_threads(p['threads'])
         self.core = ProgressEvaluator(_build_encoder(p), EvaluatorConfig(
             delta=p['delta'], lam=p['lambda'], control_rate=p['control_rate']))
         self.pub_progress = self.create_publisher(Float32, c.PROGRESS.topic, profile(c.PROGRESS))

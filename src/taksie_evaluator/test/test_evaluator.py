@@ -6,6 +6,7 @@ import time
 import numpy as np
 import pytest
 import rclpy
+import torch
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
@@ -126,4 +127,22 @@ def test_node_without_a_checkpoint_names_the_parameter(tmp_path):
         with pytest.raises(Exception, match='config.json'):
             EvaluatorNode(context=ctx, parameter_overrides=[Parameter('encoder', value=str(tmp_path / 'x'))])
     finally:
+        rclpy.shutdown(context=ctx)
+
+
+@pytest.mark.parametrize('threads', [1, 2])
+def test_node_pins_torch_to_its_threads_parameter(threads):
+    # torch's default of every core per process let the evaluator's second embedding thread take
+    # the policy's core in the graph (README, the evaluator)
+    before = torch.get_num_threads()
+    ctx = Context()
+    rclpy.init(context=ctx)
+    try:
+        torch.set_num_threads(3)
+        node = EvaluatorNode(context=ctx, parameter_overrides=[
+            Parameter('encoder', value=''), Parameter('threads', value=threads)])
+        assert torch.get_num_threads() == threads
+        node.destroy_node()
+    finally:
+        torch.set_num_threads(before)
         rclpy.shutdown(context=ctx)

@@ -20,6 +20,7 @@ import json
 import statistics
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -57,8 +58,8 @@ def fixed_history(current: int, interval: int) -> tuple:
     return tuple(range(0, current, interval)) + (current,)
 
 
-def generate(model, data, pairs, text, *, steps: int, seed: int, batch: int = 16) -> np.ndarray:
-    """Subgoals for `pairs` (with their `history`) as the node makes them, batched."""
+def generate(model, data, pairs, text, sampling: SamplingConfig, batch: int = 16) -> np.ndarray:
+    """Subgoals for `pairs` (with their `history`) as the node makes them with ``sampling``, batched."""
     scheduler = make_scheduler(model.config)
     out = []
     for i in range(0, len(pairs), batch):
@@ -69,7 +70,9 @@ def generate(model, data, pairs, text, *, steps: int, seed: int, batch: int = 16
         neg_tokens, neg_mask = text.encode([negative_prompt(s) for s in instr])
         h, n = history_batch(data.features, chunk, model.config.max_history)
         out.append(sample(model, scheduler, current, tokens, mask, neg_tokens, neg_mask,
-                          torch.as_tensor(h), torch.as_tensor(n), steps=steps, seed=seed + i).numpy())
+                          torch.as_tensor(h), torch.as_tensor(n), steps=sampling.steps,
+                          text_scale=sampling.text_scale, image_scale=sampling.image_scale,
+                          seed=sampling.seed + i).numpy())
     return np.concatenate(out)
 
 
@@ -89,6 +92,8 @@ def main(argv=None) -> int:
     ap.add_argument('--keyframe-rule', choices=subgoals.RULES, default=subgoals.GROUND_TRUTH_RULE,
                     help='the true subgoals compared with (as the generator was trained: train --keyframe-rule)')
     ap.add_argument('--steps', type=int, default=SamplingConfig.steps, help='DDIM steps')
+    ap.add_argument('--text-scale', type=float, default=SamplingConfig.text_scale, help='text guidance scale')
+    ap.add_argument('--image-scale', type=float, default=SamplingConfig.image_scale, help='image guidance scale')
     ap.add_argument('--seed', type=int, default=0)
     ap.add_argument('--out', type=Path, default=Path('out/generator_quality'))
     args = ap.parse_args(argv)
@@ -106,23 +111,26 @@ def main(argv=None) -> int:
     pairs = keyframe_pairs(data.keys)
     truth = np.stack([data.frames[p.episode][p.target] for p in pairs])
     current = np.stack([data.frames[p.episode][p.current] for p in pairs])
+    sampling = SamplingConfig(steps=args.steps, text_scale=args.text_scale, image_scale=args.image_scale,
+                              seed=args.seed)
     made = {'copy current frame': current,
-            'TaKSIE (progress keyframes)': generate(model, data, pairs, text, steps=args.steps, seed=args.seed)}
+            'TaKSIE (progress keyframes)': generate(model, data, pairs, text, sampling)}
     if baseline is not None:
         fixed_pairs = [type(p)(p.episode, p.current, p.target, fixed_history(p.current, args.interval))
                        for p in pairs]
         made[f'fixed interval {args.interval} (SuSIE-style)'] = generate(
-            baseline, data, fixed_pairs, text, steps=args.steps, seed=args.seed)
+            baseline, data, fixed_pairs, text, sampling)
     truth_emb = encoder.embed(truth)
     rows = {}
     for name, images in made.items():
         rows[name] = {'m_distance': mean_ci(cosine_distance(encoder.embed(images), truth_emb)),
                       'psnr_db': mean_ci(psnr(images, truth))}
-    latency = subgoal_latency(SubgoalPlanner(model, encoder, text, SamplingConfig(steps=args.steps)), held_out[0])
-    lr, lr_images = left_right(model, encoder, text, held_out, args.steps)
+    latency = subgoal_latency(SubgoalPlanner(model, encoder, text, sampling), held_out[0])
+    lr, lr_images = left_right(model, encoder, text, held_out, sampling)
 
     args.out.mkdir(parents=True, exist_ok=True)
     result = {'held_out_demos': len(held_out), 'pairs': len(pairs), 'steps': args.steps,
+              'text_scale': args.text_scale, 'image_scale': args.image_scale,
               'generator': str(args.generator), 'baseline': str(args.baseline) if args.baseline else None,
               'methods': rows, 'latency': latency, 'left_right': lr}
     (args.out / 'quality.json').write_text(json.dumps(result, indent=1) + '\n')
@@ -148,7 +156,7 @@ def subgoal_latency(planner: SubgoalPlanner, ep, runs: int = 5) -> dict:
             'threads': torch.get_num_threads()}
 
 
-def left_right(model, encoder, text, held_out: list, steps: int) -> tuple[dict, list]:
+def left_right(model, encoder, text, held_out: list, sampling: SamplingConfig) -> tuple[dict, list]:
     """Left and right subgoals from the same frames: M distance between the two commands'
     subgoals against that between two seeds of one command; and up to 4 rows of labelled images."""
     rows, images = [], []
@@ -157,7 +165,7 @@ def left_right(model, encoder, text, held_out: list, steps: int) -> tuple[dict, 
         for left, right in LEFT_RIGHT:
             outs = []
             for command, seed in ((left, 0), (right, 0), (left, 1)):
-                planner = SubgoalPlanner(model, encoder, text, SamplingConfig(steps=steps, seed=seed))
+                planner = SubgoalPlanner(model, encoder, text, replace(sampling, seed=seed))
                 planner.begin(command)
                 outs.append(planner.next(frame).image)
             emb = encoder.embed(np.stack(outs))
@@ -177,7 +185,7 @@ def report_lines(result: dict) -> list:
     """quality.md's lines from quality.json's content."""
     rows, latency, lr = result['methods'], result['latency'], result['left_right']
     lines = [f'Held-out demos: {result["held_out_demos"]}, keyframe pairs: {result["pairs"]}, '
-             f'{result["steps"]} DDIM steps.', '',
+             f'{result["steps"]} DDIM steps, guidance text {result["text_scale"]} / image {result["image_scale"]}.', '',
              table(['subgoal', 'M cosine distance to truth (lower is better)', 'PSNR to truth (dB)'],
                    [[name, f'{r["m_distance"]["mean"]:.3f} ± {r["m_distance"]["ci95"]:.3f}',
                      f'{r["psnr_db"]["mean"]:.2f} ± {r["psnr_db"]["ci95"]:.2f}'] for name, r in rows.items()])]

@@ -16,10 +16,10 @@ def test_the_grid_has_one_row_per_task_and_a_column_per_method_but_the_copy():
 
 def test_the_report_names_every_method_with_its_interval():
     ci = {'mean': 0.25, 'ci95': 0.05}
-    result = {'held_out_demos': 3, 'pairs': 9, 'steps': 10,
+    result = {'held_out_demos': 3, 'pairs': 9, 'steps': 10, 'text_scale': 1.5, 'image_scale': 2.5,
               'methods': {'copy current frame': {'m_distance': ci, 'psnr_db': ci}},
               'latency': {'median_s': 0.5, 'max_s': 0.7, 'runs': 5, 'threads': 2},
               'left_right': {'pairs': 4, 'left_vs_right': ci, 'same_command_other_seed': ci}}
     text = '\n'.join(report_lines(result))
-    assert 'keyframe pairs: 9' in text and '| copy current frame | 0.250 ± 0.050 |' in text
+    assert 'keyframe pairs: 9' in text and 'guidance text 1.5 / image 2.5' in text and '| copy current frame | 0.250 ± 0.050 |' in text
     assert 'median 0.50 s' in text
