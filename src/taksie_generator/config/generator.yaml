@@ -6,8 +6,8 @@ generator:
     encoder: "checkpoints/representation"  # M, as the generator was trained with
     text_encoder: ""  # CLIP directory; empty: the pretrained model's CLIP, or the packaged MiniLM
     steps: 10  # DDIM steps (the paper uses 50; see the README for the latency)
-    text_scale: 2.5  # text guidance s_txt
-    image_scale: 2.5  # image guidance s_img
+    text_scale: 1.5  # text guidance s_txt (paper: 2.5)
+    image_scale: 1.5  # image guidance s_img (paper: 2.5)
     seed: 0  # subgoal i of an episode samples with seed + i
     negative_prompts: true  # antonym negative prompts from the task table
     progress: true  # feed the progress history to the GRU (false: the ablation)

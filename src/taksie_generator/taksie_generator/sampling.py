@@ -97,7 +97,7 @@ def _generator(seed: int | torch.Generator | None) -> torch.Generator:
 def sample(eps_fn: EpsFn, scheduler: DDIMScheduler, current, text_tokens: torch.Tensor,
            text_mask: torch.Tensor, negative_tokens: torch.Tensor, negative_mask: torch.Tensor,
            history: torch.Tensor, history_len: torch.Tensor, *, steps: int = 50,
-           text_scale: float = 2.5, image_scale: float = 2.5,
+           text_scale: float = 1.5, image_scale: float = 1.5,
            seed: int | torch.Generator | None = 0,
            interrupt: Callable[[], bool] | None = None) -> torch.Tensor:
     """Generate subgoal images: uint8 ``(B, H, W, 3)`` from current frames uint8 ``(B, H, W, 3)``.
