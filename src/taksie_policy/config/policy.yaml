@@ -19,4 +19,5 @@ policy:
     seed: 0
     noise: "fresh"  # fresh: new starting noise for every chunk; fixed: one from each hold (the start of a run) on
     gripper_samples: 1  # chunks sampled per prediction; their mean gripper value decides the gripper
+    trigger: "camera"  # camera: step on the frames (every other of 30 Hz), pose at the frame's stamp; timer: newest inputs
     threads: 1  # torch CPU threads (0: torch's default)

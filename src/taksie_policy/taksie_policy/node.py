@@ -4,8 +4,9 @@ Subscribes the camera (`image_topic`, newest frame), `/joint_states` (the arm jo
 `/franka_gripper/joint_states` (the width, for checkpoints with a state input), the broadcaster's
 `current_pose` (best-effort, as the real broadcaster publishes it), the subgoal in force
 (`/taksie/subgoal`, latched), the command (`/taksie/command`, for language-conditioned
-checkpoints) and the e-stop (`/taksie/estop`, latched Bool). At `control_rate` it predicts an
-action chunk (or takes the next action of the chunk in force: `execution`), passes it through the safety
+checkpoints) and the e-stop (`/taksie/estop`, latched Bool). At `control_rate`, on the camera's
+frames (`trigger` camera: the frame and the pose measured at its stamp, as in training) or on a
+timer (`trigger` timer: the newest of each), it predicts an action chunk (or takes the next action of the chunk in force: `execution`), passes it through the safety
 filter (per-step caps, workspace box, non-finite or absurd actions refused) and publishes a pose
 target on `/target_pose` (`command_mode` pose, CRISP) or a twist on
 `/servo_node/delta_twist_cmds` (twist, MoveIt Servo), and a width on
@@ -20,6 +21,8 @@ than `input_timeout`; the e-stop is engaged (at once, from the e-stop callback);
 produced an unsafe action.
 """
 from __future__ import annotations
+
+from collections import deque
 
 import numpy as np
 import torch
@@ -37,6 +40,9 @@ from taksie_ros.runtime import declare_parameters, float_param, int_param, spin,
 from .core import EXECUTION, EXECUTIONS, GRIPPER_SAMPLES, NOISE, PolicyRunner, PolicyStep, SafetyConfig, UnsafeAction
 from .model import load_policy
 
+TRIGGERS = ('camera', 'timer')
+TRIGGER = 'camera'
+POSE_HISTORY = 64  # poses kept to find the one measured at a frame's stamp (0.5 s at 120 Hz)
 _SAFE = SafetyConfig()
 PARAMETERS = {
     'checkpoint': ('checkpoints/policy', text_param('policy checkpoint directory')),
@@ -56,6 +62,9 @@ PARAMETERS = {
     'seed': (0, int_param(0, 2 ** 31 - 1, 'seed of the sampling noise')),
     'noise': (NOISE, text_param('fresh: new starting noise for every chunk; fixed: one from each hold (the start of a run) on')),
     'gripper_samples': (GRIPPER_SAMPLES, int_param(1, 64, 'chunks sampled per prediction whose mean gripper value decides the gripper')),
+    'trigger': (TRIGGER, text_param('camera: step on the camera frames, with the pose measured at the frame '
+                                     '(every other frame of a 30 Hz camera for 15 Hz); timer: step on a '
+                                     'control_rate timer with the newest inputs')),
     'threads': (1, int_param(0, 256, 'torch CPU threads; 0 keeps torch\'s default. More threads than '
                                      'free cores stall the 15 Hz stream when the generator is busy')),
 }
@@ -71,6 +80,8 @@ class PolicyNode(Node):
             raise ValueError(f"command_mode: 'pose' or 'twist', got {p['command_mode']!r}")
         self.safety = SafetyConfig(max_step=p['max_step'], max_rotation=p['max_rotation'],
                                    workspace_min=tuple(p['workspace_min']), workspace_max=tuple(p['workspace_max']))
+        if p['trigger'] not in TRIGGERS:
+            raise ValueError(f"trigger: one of {TRIGGERS}, got {p['trigger']!r}")
         if p['execution'] not in EXECUTIONS:
             raise ValueError(f"execution: one of {EXECUTIONS}, got {p['execution']!r}")
         self.runner = PolicyRunner(load_policy(p['checkpoint']), seed=p['seed'], execution=p['execution'],
@@ -89,6 +100,9 @@ class PolicyNode(Node):
             raise ValueError(f'control_rate: {self.rate} Hz, but {p["checkpoint"]} was trained on actions '
                              f'labelled at {trained_at} Hz (each action is one step\'s motion)')
         self.frame = self.goal = self.instruction = self.instruction_embedding = self.pose = self.pose_stamp = None
+        self.trigger = p['trigger']
+        self.poses = deque(maxlen=POSE_HISTORY)  # (stamp, position, quaternion), oldest first
+        self.stepped_at = None  # stamp of the frame of the last step (camera trigger)
         self.arm_q = self.width = self.wrist = None
         self.uses_state = bool(self.runner.model.config.state_dim)
         self.seen = {'camera': None, 'joint_states': None, 'pose': None}  # receive times (s)
@@ -141,8 +155,16 @@ class PolicyNode(Node):
 
     def _on_frame(self, msg: Image) -> None:
         frame = self._camera(msg, 'camera', 'camera')
-        if frame is not None:
-            self.frame = frame
+        if frame is None:
+            return
+        self.frame = frame
+        if self.trigger != 'camera':
+            return
+        stamp = messages.from_time(msg.header.stamp)
+        # every frame at least 3/4 of a control period after the last step's (a 30 Hz camera: every other)
+        if self.stepped_at is None or not 0 <= stamp - self.stepped_at < 0.75 / self.rate:
+            self.stepped_at = stamp
+            self._control(stamp)
 
     def _on_wrist(self, msg: Image) -> None:
         frame = self._camera(msg, 'wrist_camera', 'hand camera')
@@ -185,7 +207,8 @@ class PolicyNode(Node):
             self.get_logger().error(f'pose rejected: {pos} {quat}', throttle_duration_sec=1.0)
             return
         self.pose = (pos, quat)
-        self.pose_stamp = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+        self.pose_stamp = messages.from_time(msg.header.stamp)
+        self.poses.append((self.pose_stamp, pos, quat))
         self.seen['pose'] = self.now()
 
     def _on_subgoal(self, msg: Image) -> None:
@@ -250,16 +273,39 @@ class PolicyNode(Node):
             self.pub_cmd.publish(convert.pose_stamped(self.pose[0], self.pose[1], stamp, self.frame_id))
 
     def _tick(self) -> None:
+        """The control timer: a step (timer trigger) or only the hold checks (camera trigger: a camera
+        that stops must still bring the arm to rest)."""
+        if self.trigger == 'timer':
+            self._control(None)
+            return
+        reason = self._why_hold()
+        if reason is not None:
+            self._hold(reason)
+
+    def _pose_at(self, stamp: float | None) -> tuple:
+        """The newest pose measured at or before ``stamp`` (None: the newest) and its stamp."""
+        newest = (self.pose_stamp, *self.pose)
+        if stamp is None or stamp >= self.pose_stamp:
+            return newest
+        if stamp < self.poses[0][0]:
+            self.get_logger().warning(f'camera stamp {stamp:.3f} s older than every pose kept (from '
+                                      f'{self.poses[0][0]:.3f} s): stepping on the newest pose; are the '
+                                      'clocks of camera and robot the same?', throttle_duration_sec=5.0)
+            return newest
+        return next(p for p in reversed(self.poses) if p[0] <= stamp)
+
+    def _control(self, stamp: float | None) -> None:
+        """One control step on the newest frame and the pose measured at ``stamp`` (None: the newest)."""
         reason = self._why_hold()
         if reason is not None:
             self._hold(reason)
             return
         goal = None if self.language else self.goal
         text = self.instruction_embedding if self.language else None
-        pos, quat = self.pose
+        pose_stamp, pos, quat = self._pose_at(stamp)
         try:
             cmd = self.policy.step(self.frame, pos, quat, goal=goal, text=text, arm_q=self.arm_q, width=self.width,
-                                   wrist=self.wrist, stamp=self.pose_stamp)
+                                   wrist=self.wrist, stamp=pose_stamp)
         except UnsafeAction as err:
             self.stats['refused'] += 1
             self.get_logger().error(f'unsafe model output refused: {err}', throttle_duration_sec=1.0)

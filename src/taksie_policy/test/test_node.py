@@ -147,6 +147,34 @@ def test_the_first_command_after_a_hold_sends_the_gripper_again(checkpoint):
         rig.close()
 
 
+@pytest.mark.parametrize('trigger, first_x', [('camera', 0.40), ('timer', 0.50)])
+def test_steps_on_every_other_camera_frame_with_the_pose_measured_at_the_frame(checkpoint, trigger, first_x):
+    """Camera trigger: the frame and the pose at its stamp (as training pairs them), every other
+    frame of a 30 Hz camera; timer trigger: the newest pose. The first target after a hold is the
+    pose it stepped on moved by one capped 1.5 cm step."""
+    rig = Rig(checkpoint, control_rate=15.0, trigger=trigger)
+    rig.feeding = False
+    try:
+        rig.subgoal.publish(convert.rgb_to_image(FRAME, 0.0, 'cam'))
+        t0 = time.time()
+        rig.joints.publish(convert.joint_state([f'fr3_joint{i}' for i in range(1, 8)], np.zeros(7), np.zeros(7),
+                                               np.zeros(7), t0))
+        for k, x in enumerate((0.40, 0.50)):  # measured 20 ms apart
+            rig.pose.publish(convert.pose_stamped(np.array([x, 0.0, 0.1]), QUAT, t0 + 0.02 * k, 'base'))
+            rig.spin_until(lambda: len(rig.node.poses) == k + 1)
+        for k in range(6):  # 30 Hz frames, the first taken between the two poses
+            seen = rig.node.seen['camera']
+            rig.camera.publish(convert.rgb_to_image(FRAME, t0 + 0.01 + k / 30, 'cam'))
+            rig.spin_until(lambda: rig.node.seen['camera'] != seen)
+            if k == 0:
+                rig.spin_until(lambda: rig.targets)
+                assert messages.pose_to_arrays(rig.targets[0][1])[0][0] == pytest.approx(first_x + 0.015)
+        if trigger == 'camera':
+            assert len(rig.targets) == 3  # frames 0, 2 and 4
+    finally:
+        rig.close()
+
+
 def test_survives_malformed_messages_and_holds_on_nan_state(checkpoint):
     rig = Rig(checkpoint, input_timeout=0.3)
     try:
@@ -178,6 +206,7 @@ def test_survives_malformed_messages_and_holds_on_nan_state(checkpoint):
 
 def test_bad_parameters_are_named(checkpoint, tmp_path):
     for params, match in (({'command_mode': 'torque'}, 'command_mode'),
+                          ({'trigger': 'joints'}, 'trigger'),
                           ({'workspace_min': [1.0, 1.0, 1.0]}, 'workspace'),
                           ({'checkpoint': str(tmp_path / 'none')}, 'config.json')):
         ctx = Context()
