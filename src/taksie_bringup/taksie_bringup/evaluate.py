@@ -36,6 +36,7 @@ import time
 from pathlib import Path
 
 import rclpy
+import torch
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 
@@ -82,8 +83,7 @@ def evaluate_method(method: Method, units: list, demos: dict, encoder, args) -> 
     executor.add_node(ex)
     driver = Driver(executor, ex)
     try:
-        driver.until(lambda: ex.scene is not None and ex.tcp is not None and ex.gripper_width is not None,
-                     'the sim bridge to come up', timeout=180.0)
+        driver.until(lambda: ex.scene is not None, 'the sim bridge to come up', timeout=180.0)
         driver.until(lambda: ex.pub_estop.get_subscription_count() > 0
                      and (method.generator is None or ex.count_publishers(c.SUBGOAL_INFO.topic) > 1)
                      and (method.evaluator is None or ex.count_publishers(c.SUBGOAL_REQUEST.topic) > 0),
@@ -200,6 +200,9 @@ def main(argv=None) -> int:
         ap.exit(2, f'evaluate: error: unknown methods {bad} (known: {", ".join(METHODS)})\n')
     if args.workers < 1 or args.chains < 0 or args.per_task < 0:
         ap.exit(2, 'evaluate: error: --workers must be >= 1, --chains and --per-task >= 0\n')
+    # the encoder picks each demo's keyframes between rollouts; a second torch thread would spin
+    # beside the graph's nodes on a 2-core machine
+    torch.set_num_threads(1)
     try:
         encoder = representation.load_encoder(args.encoder)
         eps = [] if args.no_single else episodes.load_all(args.demos, log=lambda m: print(m, file=sys.stderr))

@@ -59,7 +59,7 @@ class Experimenter(SimClient):
     e-stop, ground-truth subgoals, error recovery, and the set-up of a task's precondition."""
 
     def __init__(self, **kwargs):
-        super().__init__('experimenter', **kwargs)
+        super().__init__('experimenter', robot=False, **kwargs)  # the robot state only for set-ups
         self.pub_command = self.create_publisher(String, c.COMMAND.topic, profile(c.COMMAND))
         self.recover = self.create_client(Trigger, c.ERROR_RECOVERY[0])
         self.reflex = None  # the robot's current errors while it is in a reflex (the real FR3's too)

@@ -87,16 +87,23 @@ class DemoClient(SimClient):
 
 def run_prelude(driver: Driver, operator: Operator, send) -> bool:
     """The operator's unrecorded set-up (the place tasks' grasp), one command every control step
-    through ``send(command, now)``; True once its demonstration proper begins."""
+    through ``send(command, now)``; True once its demonstration proper begins. A client that does
+    not watch the robot watches it for the prelude only."""
     cl = driver.client
-    clock = StepClock(cl.now())
-    for _ in range(PRELUDE_STEPS):
-        if operator.phase != 'prelude':
-            return True
-        driver.until(lambda: clock.due(cl.now()), 'the next control step')
-        now = clock.advance(cl.now())
-        send(operator.update(cl.tcp[0], cl.tcp[1], cl.gripper_width, now), now)
-    return operator.phase != 'prelude'
+    watching = cl.watching_robot
+    cl.watch_robot(True)
+    try:
+        driver.until(lambda: cl.tcp is not None and cl.gripper_width is not None, 'the robot state')
+        clock = StepClock(cl.now())
+        for _ in range(PRELUDE_STEPS):
+            if operator.phase != 'prelude':
+                return True
+            driver.until(lambda: clock.due(cl.now()), 'the next control step')
+            now = clock.advance(cl.now())
+            send(operator.update(cl.tcp[0], cl.tcp[1], cl.gripper_width, now), now)
+        return operator.phase != 'prelude'
+    finally:
+        cl.watch_robot(watching)
 
 
 def start_scene(driver: Driver, task: str, seed: int, rng: np.random.Generator | None = None,
@@ -111,8 +118,8 @@ def start_scene(driver: Driver, task: str, seed: int, rng: np.random.Generator |
     if rng is None:
         rng = np.random.default_rng(seed)
         style = Style.sample(rng)
-    driver.until(lambda: cl.scene is not None and cl.tcp is not None
-                 and cl.gripper_width is not None, 'the robot and the sim')
+    driver.until(lambda: cl.scene is not None and (not cl.watching_robot or (
+        cl.tcp is not None and cl.gripper_width is not None)), 'the robot and the sim')
     start = arrange(task, driver.reset({'seed': int(seed)}), rng)
     if start is None:
         return None

@@ -18,22 +18,41 @@ from taksie_ros.qos import profile
 
 
 class SimClient(Node):
-    """Reads the scene (`/sim/scene_state`), the task detector (`/sim/task_success`), the TCP pose
-    and the gripper width; resets the scene (`/sim/reset`) and names the task to judge (`/sim/task`)."""
+    """Reads the scene (`/sim/scene_state`), the task detector (`/sim/task_success`) and, while
+    :meth:`watch_robot` is on (from the start with ``robot``), the TCP pose and the gripper width;
+    resets the scene (`/sim/reset`) and names the task to judge (`/sim/task`)."""
 
-    def __init__(self, name: str, **kwargs):
+    def __init__(self, name: str, *, robot: bool = True, **kwargs):
         super().__init__(name, **kwargs)
         self.scene = None
         self.success = None
         self.tcp = None
         self.gripper_width = None
+        self._robot = []  # the robot state subscriptions while watched
         self.create_subscription(String, c.SIM_SCENE_STATE.topic, self._on_scene, profile(c.SIM_SCENE_STATE))
         self.create_subscription(String, c.SIM_TASK_SUCCESS.topic, self._on_success, profile(c.SIM_TASK_SUCCESS))
-        self.create_subscription(PoseStamped, c.CURRENT_POSE.topic, self._on_pose, profile(c.CURRENT_POSE))
-        self.create_subscription(JointState, c.GRIPPER_JOINT_STATES.topic, self._on_gripper,
-                                 profile(c.GRIPPER_JOINT_STATES))
+        self.watch_robot(robot)
         self.pub_reset = self.create_publisher(String, c.SIM_RESET.topic, profile(c.SIM_RESET))
         self.pub_task = self.create_publisher(String, c.SIM_TASK.topic, profile(c.SIM_TASK))
+
+    @property
+    def watching_robot(self) -> bool:
+        return bool(self._robot)
+
+    def watch_robot(self, on: bool) -> None:
+        """Subscribe the TCP pose and the gripper state (on), or drop them and forget the last
+        values (off): the pose comes at the broadcaster's rate (120 Hz in the sim), and every message
+        costs a Python callback that a client which only judges rollouts does not need."""
+        if on and not self._robot:
+            self._robot = [
+                self.create_subscription(PoseStamped, c.CURRENT_POSE.topic, self._on_pose, profile(c.CURRENT_POSE)),
+                self.create_subscription(JointState, c.GRIPPER_JOINT_STATES.topic, self._on_gripper,
+                                         profile(c.GRIPPER_JOINT_STATES))]
+        elif not on and self._robot:
+            for sub in self._robot:
+                self.destroy_subscription(sub)
+            self._robot = []
+            self.tcp = self.gripper_width = None
 
     def _on_scene(self, msg):
         self.scene = json.loads(msg.data)
