@@ -99,9 +99,9 @@ class PolicyNode(Node):
         if abs(self.rate - trained_at) > 1e-6:
             raise ValueError(f'control_rate: {self.rate} Hz, but {p["checkpoint"]} was trained on actions '
                              f'labelled at {trained_at} Hz (each action is one step\'s motion)')
-        self.frame = self.goal = self.instruction = self.instruction_embedding = self.pose = self.pose_stamp = None
+        self.frame = self.goal = self.instruction = self.instruction_embedding = None
         self.trigger = p['trigger']
-        self.poses = deque(maxlen=POSE_HISTORY)  # (stamp, position, quaternion), oldest first
+        self.poses = deque(maxlen=POSE_HISTORY)  # measured (stamp, position, quaternion), oldest first
         self.stepped_at = None  # stamp of the frame of the last step (camera trigger)
         self.arm_q = self.width = self.wrist = None
         self.uses_state = bool(self.runner.model.config.state_dim)
@@ -206,9 +206,7 @@ class PolicyNode(Node):
         if not (np.all(np.isfinite(pos)) and np.all(np.isfinite(quat))) or abs(np.linalg.norm(quat) - 1) > 1e-3:
             self.get_logger().error(f'pose rejected: {pos} {quat}', throttle_duration_sec=1.0)
             return
-        self.pose = (pos, quat)
-        self.pose_stamp = messages.from_time(msg.header.stamp)
-        self.poses.append((self.pose_stamp, pos, quat))
+        self.poses.append((messages.from_time(msg.header.stamp), pos, quat))
         self.seen['pose'] = self.now()
 
     def _on_subgoal(self, msg: Image) -> None:
@@ -269,8 +267,9 @@ class PolicyNode(Node):
         stamp = self.now()
         if self.mode == 'twist':
             self.pub_cmd.publish(convert.twist_stamped(np.zeros(3), np.zeros(3), stamp, self.frame_id))
-        elif self.pose is not None:
-            self.pub_cmd.publish(convert.pose_stamped(self.pose[0], self.pose[1], stamp, self.frame_id))
+        elif self.poses:
+            _, pos, quat = self.poses[-1]
+            self.pub_cmd.publish(convert.pose_stamped(pos, quat, stamp, self.frame_id))
 
     def _tick(self) -> None:
         """The control timer: a step (timer trigger) or only the hold checks (camera trigger: a camera
@@ -284,8 +283,8 @@ class PolicyNode(Node):
 
     def _pose_at(self, stamp: float | None) -> tuple:
         """The newest pose measured at or before ``stamp`` (None: the newest) and its stamp."""
-        newest = (self.pose_stamp, *self.pose)
-        if stamp is None or stamp >= self.pose_stamp:
+        newest = self.poses[-1]
+        if stamp is None or stamp >= newest[0]:
             return newest
         if stamp < self.poses[0][0]:
             self.get_logger().warning(f'camera stamp {stamp:.3f} s older than every pose kept (from '

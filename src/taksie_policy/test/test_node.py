@@ -170,6 +170,7 @@ def test_steps_on_every_other_camera_frame_with_the_pose_measured_at_the_frame(c
                 rig.spin_until(lambda: rig.targets)
                 assert messages.pose_to_arrays(rig.targets[0][1])[0][0] == pytest.approx(first_x + 0.015)
         if trigger == 'camera':
+            rig.spin_until(lambda: len(rig.targets) >= 3, timeout=0.3)  # the last step's target in flight
             assert len(rig.targets) == 3  # frames 0, 2 and 4
     finally:
         rig.close()
