@@ -177,7 +177,7 @@ class ChunkExecutor:
         return action
 
 
-GRIPPER_SAMPLES = 1  # measured: the mean of 8 did not raise the success rate (README, fourth round)
+GRIPPER_SAMPLES = 1  # measured: the mean of 8 did not raise the success rate (docs/policy_rounds.md, fourth round)
 # 'fresh': every prediction starts from new noise; 'fixed': one starting noise per rollout (from
 # a reset to the next), so that DDIM, deterministic given the noise, maps similar observations to
 # similar chunks and consecutive chunks keep to one of the demonstrations' modes
@@ -303,7 +303,7 @@ class PolicyStep:
     gets it from the measured pose of the previous step (none after a hold: the arm is at rest),
     scaled to one control step by the poses' ``stamp`` when given: a node wakes late or reads a pose
     older than its tick, and the motion over 0.04-0.1 s would otherwise read as the motion of one
-    1/15 s step (it cost the graph lifts: README, the policy's eleventh round).
+    1/15 s step (it cost the graph lifts: docs/policy_rounds.md, eleventh round).
     """
 
     def __init__(self, runner: PolicyRunner, safety: SafetyConfig = SafetyConfig(), *, chain: bool = True) -> None:
