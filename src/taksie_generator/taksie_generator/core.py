@@ -19,20 +19,17 @@ from taksie_learning.images import resize_frames
 from taksie_learning.text import CLIPText, MiniLMText
 
 from .model import GeneratorConfig, SubgoalGenerator
-from .sampling import make_scheduler, negative_prompt, sample
+from .sampling import IMAGE_SCALE, TEXT_SCALE, make_scheduler, negative_prompt, sample
 
 
 @dataclass(frozen=True)
 class SamplingConfig:
-    """How subgoals are sampled (paper: 50 steps, guidance 2.5 / 2.5). Guidance 1.5 / 1.5 here: at
-    2.5 / 2.5 the small model's subgoals carried over-guidance halos (a blue blob ringed in orange
-    where the image-free prediction had the desk) and lay farther from the true keyframe in M
-    (0.083 against 0.067 on the 231 held-out pairs); the policy completed as many with either
-    (79 of 135 in `sim_check`; README, the generator)."""
+    """How subgoals are sampled (paper: 50 steps; the guidance scales and why they are lower than
+    the paper's: :data:`~taksie_generator.sampling.TEXT_SCALE`)."""
 
     steps: int = 10
-    text_scale: float = 1.5
-    image_scale: float = 1.5
+    text_scale: float = TEXT_SCALE
+    image_scale: float = IMAGE_SCALE
     seed: int = 0
     negative_prompts: bool = True  # antonym negative prompts from the task table (ablation: off)
     progress: bool = True  # the GRU reads the history (ablation "w/o progress encoder": empty history)

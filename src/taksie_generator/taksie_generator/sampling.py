@@ -93,11 +93,19 @@ def _generator(seed: int | torch.Generator | None) -> torch.Generator:
     return g
 
 
+# Guidance scales s_txt / s_img (paper: 2.5 / 2.5). 1.5 / 1.5 here: at 2.5 / 2.5 the small model's
+# subgoals carried over-guidance halos (a blue blob ringed in orange where the image-free
+# prediction had the desk) and lay farther from the true keyframe in M (0.083 against 0.067 on the
+# 231 held-out pairs); the policy completed as many with either (79 of 135 in `sim_check`).
+TEXT_SCALE = 1.5
+IMAGE_SCALE = 1.5
+
+
 @torch.no_grad()
 def sample(eps_fn: EpsFn, scheduler: DDIMScheduler, current, text_tokens: torch.Tensor,
            text_mask: torch.Tensor, negative_tokens: torch.Tensor, negative_mask: torch.Tensor,
            history: torch.Tensor, history_len: torch.Tensor, *, steps: int = 50,
-           text_scale: float = 1.5, image_scale: float = 1.5,
+           text_scale: float = TEXT_SCALE, image_scale: float = IMAGE_SCALE,
            seed: int | torch.Generator | None = 0,
            interrupt: Callable[[], bool] | None = None) -> torch.Tensor:
     """Generate subgoal images: uint8 ``(B, H, W, 3)`` from current frames uint8 ``(B, H, W, 3)``.
