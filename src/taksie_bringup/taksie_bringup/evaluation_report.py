@@ -42,7 +42,8 @@ def validity_table(results: dict, chain_results: dict, reruns: dict) -> str:
 
 # The paper's numbers (WACV 2025) for the methods ours stand in for, to print beside ours: chains on
 # CALVIN D -> D (1000 chains; % completing 1..5 tasks, average length) and single tasks by goal type
-# (CALVIN validation set). They are another scene, policy and data scale: a reference, not a target.
+# (CALVIN validation set; SuSIE and D-LCBC from the paper's data-scale table at 100 % of the data).
+# They are another scene, policy and data scale: a reference, not a target.
 PAPER_CHAINS = {
     'taksie': ('TaKSIE (R3M)', (90.4, 73.9, 61.7, 51.2, 40.8), 3.18),
     'fixed20': ('SuSIE (fixed interval)', (87.7, 67.4, 49.8, 41.9, 33.7), 2.80),
@@ -50,7 +51,7 @@ PAPER_CHAINS = {
     'no_progress': ('w/o progress encoder', (87.6, 72.9, 61.0, 49.0, 40.1), 3.11),
     'no_negative': ('w/o negative prompt', (87.9, 72.8, 59.5, 48.3, 38.1), 3.07),
 }
-PAPER_SINGLE = {'gt_final': 50.57, 'gt_subgoals': 86.15, 'taksie': 86.84}
+PAPER_SINGLE = {'gt_final': 50.57, 'gt_subgoals': 86.15, 'taksie': 86.84, 'fixed20': 79.7, 'lcbc': 70.2}
 
 
 def _single_tables(shown: dict, args) -> list:

@@ -63,13 +63,16 @@ def test_report_has_a_row_per_task_category_and_the_papers_figures_beside():
         steps, demos = 360, 'bags/eval'
     rows = {'taksie': [{'task': 'lift_red_block_table', 'success': True}, {'task': 'lift_blue_block_slider', 'success': False},
                        {'task': 'turn_on_led', 'success': True}],
-            'lcbc': [{'task': 'lift_red_block_table', 'success': False}]}
+            'lcbc': [{'task': 'lift_red_block_table', 'success': False}],
+            'no_progress': [{'task': 'turn_on_led', 'success': True}]}
     chains = {'fixed20': [{'chain': 1, 'completed': 2}]}
     text = report(rows, Args, chains)
     # both lifts in one category row; lcbc ran no led task
     assert '| lift | 1 / 2 (50.0 %, 9.5-90.5 %) | 0 / 1 (0.0 %, ' in text
     assert '| led | 1 / 1 (100.0 %, 20.7-100.0 %) | - |' in text
-    assert '| 86.8 % |' in text and '| 0 | - |' in text  # the paper's TaKSIE; lcbc has no single-task figure
+    assert '| 86.8 % |' in text and '| 0 | 70.2 % |' in text  # the paper's TaKSIE and D-LCBC
+    ablation = next(line for line in text.splitlines() if line.startswith('| no_progress ('))
+    assert ablation.endswith('| 0 | - |')  # the paper gives the ablation no single-task figure
     assert '| fixed20 | SuSIE (fixed interval) | 87.7 % |' in text
 
 
