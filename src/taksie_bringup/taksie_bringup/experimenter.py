@@ -213,7 +213,8 @@ def run_rollout(driver: Driver, ex: Experimenter, method: Method, rollout: Rollo
                 steps: int, record: Path | None = None, keyframe_rule: tuple = (subgoals.GROUND_TRUTH_RULE, 16)) -> dict:
     """A single task from the scene of its demo."""
     _quiet(driver, ex)
-    if start_scene(driver, rollout.task, rollout.seed, setup=ex.set_up) is None:
+    if start_scene(driver, rollout.task, rollout.seed, setup=ex.set_up,
+                   start=demo.metadata.get('start', 'near')) is None:
         return {'task': rollout.task, 'seed': rollout.seed, 'success': False, 'reason': 'cannot set up the scene'}
     _recover(driver, ex)
     goals = None

@@ -94,12 +94,13 @@ def run_prelude(bridge: Bridge, operator: Operator, ticks: int) -> bool:
     return operator.phase != 'prelude'
 
 
-def start(bridge: Bridge, task: str, seed: int, ticks: int) -> bool:
-    """The demo's start scene, its precondition set up as the demonstrator did; False when the
-    scene cannot be arranged or the grasp of a place task failed."""
+def start(bridge: Bridge, task: str, seed: int, ticks: int, kind: str = 'near') -> bool:
+    """The demo's start scene (the arm near the task or, ``kind`` 'far', where the demo's arm
+    started), its precondition set up as the demonstrator did; False when the scene cannot be
+    arranged or the grasp of a place task failed."""
     rng = np.random.default_rng(seed)
     style = Style.sample(rng)  # the operator drew its style first; the scene's draws follow
-    scene = arrange(task, bridge.reset(seed=seed), rng)
+    scene = arrange(task, bridge.reset(seed=seed), rng, kind)
     if scene is None:
         return False
     bridge.reset(state=scene)
@@ -118,7 +119,7 @@ def rollout(s: Setup, demo: episodes.Episode, keyframes: np.ndarray | None) -> d
     bridge, world = s.bridge, s.bridge.world
     task, seed = demo.metadata['task'], int(demo.metadata['seed'])
     ticks = round(bridge.config.physics_rate / CONTROL_RATE)
-    if not start(bridge, task, seed, ticks):
+    if not start(bridge, task, seed, ticks, demo.metadata.get('start', 'near')):
         return {'task': task, 'seed': seed, 'demo': demo.name, 'success': False, 'progress': 0.0,
                 'reason': 'cannot set up the start scene'}
     bridge.set_task(task)

@@ -7,6 +7,7 @@ from types import SimpleNamespace
 from taksie_bringup.methods import GENERATED, METHODS, PROGRESS
 from taksie_bringup.sim_check import Setup, counts, evaluator_settings, rollout, start
 from taksie_common import tasks
+from taksie_demos.skills import start_tcp
 from taksie_policy.core import Command, SafetyConfig
 from taksie_sim_bridge.core import Bridge, BridgeConfig
 
@@ -34,6 +35,16 @@ def test_other_tasks_start_from_the_arranged_scene_with_an_open_hand(bridge):
     assert tasks.get('open_drawer').precondition(scene)
     assert bridge.world.gripper_width() > 0.06
     assert not any('robot' in b.contacts for b in scene.blocks.values())
+
+
+def test_a_far_demo_starts_where_its_arm_did(bridge):
+    """A demo's `start` metadata ('far') rebuilds its arm away from the task; the scene stays."""
+    assert start(bridge, 'turn_on_led', 5, ticks=16)
+    near = bridge.scene_state()
+    assert start(bridge, 'turn_on_led', 5, ticks=16, kind='far')
+    far = bridge.scene_state()
+    assert far.led == near.led and far.slider == near.slider
+    assert np.linalg.norm(start_tcp(far) - start_tcp(near)) > 0.05
 
 
 class Recorder:

@@ -2,7 +2,7 @@
 
     ros2 run taksie_demos generate --out bags/sim --per-task 10 [--tasks open_drawer ...]
         [--workers 2] [--seed 0] [--storage sqlite3|mcap] [--size 96] [--wrist-size 96] [--style human|steady|scripted]
-        [--dart 0.02]
+        [--dart 0.02] [--start near|far]
 
 Each worker process runs a whole graph on its own ROS domain: the sim bridge (fast mode), the
 teleop node, the recorder and the scripted operator, talking over Fast DDS as on a real session.
@@ -32,6 +32,7 @@ from taksie_common import tasks
 from taksie_common.report import table
 
 from .operator import STYLES
+from .skills import START_KINDS
 from .operator_node import CONTROL_RATE, episode_seed
 
 DOMAIN_BASE = 60  # the first ROS_DOMAIN_ID a worker may get; each worker gets its own free domain
@@ -68,7 +69,7 @@ def reserve_domains(count: int, lock_dir: Path = Path(tempfile.gettempdir())) ->
 
 
 def run_worker(jobs: list, out: Path, storage: str, size: int, style: str, dart: float, results: Path,
-               wrist: int = 96) -> None:
+               wrist: int = 96, start: str = 'near') -> None:
     """Inside a worker process: the graph, then each job in turn (results as JSON lines)."""
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
@@ -101,7 +102,7 @@ def run_worker(jobs: list, out: Path, storage: str, size: int, style: str, dart:
         for job in jobs:
             wall = time.monotonic()
             try:
-                record = run_episode(driver, job['task'], job['seed'], style)
+                record = run_episode(driver, job['task'], job['seed'], style, start)
             except (TimeoutError, RuntimeError) as err:
                 if not rclpy.ok():  # stopped (SIGINT, SIGTERM): the job is not done, a rerun makes it
                     break
@@ -158,6 +159,10 @@ def parser() -> argparse.ArgumentParser:
     parser.add_argument('--dart', type=float, default=0.0, metavar='M_PER_S',
                         help='DART: std of a smooth velocity the sim adds to the executed twists (the bridge\'s '
                              'twist_noise); the recorded commands, the labels, stay the operator\'s')
+    parser.add_argument('--start', choices=START_KINDS, default='near',
+                        help="where the arm starts: 'near' the task (as a previous task of a play session ended) "
+                             "or 'far' (anywhere over the desk or at home, as a chain's first task starts: "
+                             "the demo shows the approach); the place tasks always start near, holding the block")
     parser.add_argument('--worker-jobs', type=Path, help=argparse.SUPPRESS)
     parser.add_argument('--worker-results', type=Path, help=argparse.SUPPRESS)
     return parser
@@ -204,7 +209,7 @@ def start_workers(args, jobs: list, work: Path, domains: list) -> tuple[list, li
         procs.append(subprocess.Popen(
             [sys.executable, '-m', 'taksie_demos.generate', '--out', str(args.out),
              '--storage', args.storage, '--size', str(args.size), '--wrist-size', str(args.wrist_size),
-             '--style', args.style, '--dart', str(args.dart),
+             '--style', args.style, '--dart', str(args.dart), '--start', args.start,
              '--worker-jobs', str(jobs_file), '--worker-results', str(results_file)], env=env))
     return procs, results
 
@@ -232,7 +237,7 @@ def write_manifest(args, records: list, made_now: int, wall: float) -> str:
     """--out/manifest.json (every demo kept and discarded) and manifest.md (the statistics)."""
     kept = sorted((r for r in records if r['success']), key=lambda r: (r['task'], r['index']))
     discarded = [r for r in records if not r['success']]
-    manifest = {'seed': args.seed, 'per_task': args.per_task, 'style': args.style, 'dart': args.dart,
+    manifest = {'seed': args.seed, 'per_task': args.per_task, 'style': args.style, 'dart': args.dart, 'start': args.start,
                 'storage': args.storage, 'camera_size': args.size, 'wrist_camera_size': args.wrist_size,
                 'wall_seconds': round(wall, 1), 'workers': args.workers, 'demos': kept, 'discarded': discarded}
     (args.out / 'manifest.json').write_text(json.dumps(manifest, indent=1) + '\n')
@@ -247,7 +252,7 @@ def main(argv=None) -> None:
     args = ap.parse_args(argv)
     if args.worker_jobs:
         run_worker(json.loads(args.worker_jobs.read_text()), args.out, args.storage, args.size,
-                   args.style, args.dart, args.worker_results, args.wrist_size)
+                   args.style, args.dart, args.worker_results, args.wrist_size, args.start)
         return
     for name in args.tasks:
         tasks.get(name)

@@ -120,16 +120,19 @@ class Command:
                 and self.enable == other.enable and self.done == other.done)
 
 
-def arrange(task: str, state: SceneState, rng) -> SceneState | None:
+def arrange(task: str, state: SceneState, rng, start: str = 'near') -> SceneState | None:
     """A start scene for `task` made from `state` (a random scene): its precondition holds, the
-    motion is feasible and the arm is near the task; None if it cannot be arranged.
+    motion is feasible and the arm is near the task (``start='far'``: anywhere over the desk or at
+    home, :func:`skills.arrange_scene`); None if it cannot be arranged.
 
     For the place tasks the precondition (a block in the hand) holds once the operator's prelude
     has grasped one: the scene has a free block on the desk top for it (and the drawer open).
     """
     task_def = tasks.get(task)
+    if start not in skills.START_KINDS:
+        raise ValueError(f'start must be one of {", ".join(skills.START_KINDS)}, not {start!r}')
     try:
-        out = skills.arrange_scene(task, state, rng)
+        out = skills.arrange_scene(task, state, rng, start)
         skills.plan(task, out, np.random.default_rng(PLAN_SEED))  # can it be planned at all?
     except (skills.Infeasible, ValueError):
         return None

@@ -107,10 +107,11 @@ def run_prelude(driver: Driver, operator: Operator, send) -> bool:
 
 
 def start_scene(driver: Driver, task: str, seed: int, rng: np.random.Generator | None = None,
-                setup=None):
+                setup=None, start: str = 'near'):
     """Set up the scene the demonstration of (task, seed) starts from and let it settle; the
     arranged SceneState, or None when the scene cannot be arranged for the task. ``rng`` is the
-    episode's generator after the operator's style was drawn (the default redraws it). With
+    episode's generator after the operator's style was drawn (the default redraws it); ``start``
+    where the arm starts (:data:`skills.START_KINDS`, the demo's metadata says which). With
     ``setup`` (a ``send(command, now)`` as :func:`run_prelude` takes) the task's precondition is
     set up as the demonstrator did before recording: the place tasks' block is grasped."""
     cl = driver.client
@@ -120,29 +121,31 @@ def start_scene(driver: Driver, task: str, seed: int, rng: np.random.Generator |
         style = Style.sample(rng)
     driver.until(lambda: cl.scene is not None and (not cl.watching_robot or (
         cl.tcp is not None and cl.gripper_width is not None)), 'the robot and the sim')
-    start = arrange(task, driver.reset({'seed': int(seed)}), rng)
-    if start is None:
+    scene = arrange(task, driver.reset({'seed': int(seed)}), rng, start)
+    if scene is None:
         return None
-    driver.reset({'state': start.to_dict()})
+    driver.reset({'state': scene.to_dict()})
     driver.sim_sleep(SETTLE_START)  # blocks are set down 2 mm high; stacks need their contacts
     if setup is not None and style is not None and tasks.get(task).starts_holding:
-        if not run_prelude(driver, Operator(task, start, rng, style), setup):
+        if not run_prelude(driver, Operator(task, scene, rng, style), setup):
             return None
-    return start
+    return scene
 
 
-def run_episode(driver: Driver, task: str, seed: int, style_kind: str = 'human') -> dict:
+def run_episode(driver: Driver, task: str, seed: int, style_kind: str = 'human', start_kind: str = 'near') -> dict:
     """One demonstration of `task` from the scene of `seed` by an operator of `style_kind`
-    (:data:`taksie_demos.operator.STYLES`); returns its record."""
+    (:data:`taksie_demos.operator.STYLES`), the arm starting `start_kind` (near the task or far,
+    :data:`skills.START_KINDS`); returns its record."""
     cl = driver.client
     rng = np.random.default_rng(seed)
     style = Style.sample(rng, style_kind)
-    start = start_scene(driver, task, seed, rng)
+    start = start_scene(driver, task, seed, rng, start=start_kind)
     if start is None:
         return {'task': task, 'seed': seed, 'success': False, 'reason': 'cannot arrange the scene'}
     instruction = tasks.get(task).instruction
     metadata = {'task': task, 'seed': int(seed), 'instruction': instruction,
-                'operator_speed': round(style.speed, 3), 'operator_style': style_kind, 'source': 'scripted'}
+                'operator_speed': round(style.speed, 3), 'operator_style': style_kind, 'source': 'scripted',
+                'start': start_kind}
     cl.pub_instruction.publish(String(data=instruction))
     cl.pub_metadata.publish(String(data=json.dumps(metadata)))
     operator = Operator(task, start, rng, style)

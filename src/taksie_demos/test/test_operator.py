@@ -12,7 +12,7 @@ import math
 import numpy as np
 import pytest
 
-from taksie_common import geometry
+from taksie_common import fr3, geometry
 from taksie_common.tasks import TASKS
 from taksie_demos import skills
 from taksie_demos.operator import (CONTROL_RATE, MAX_SPEED, MAX_TURN, Command,
@@ -34,18 +34,19 @@ def bridge():
     b.close()
 
 
-def start_scene(bridge, task: str, seed: int):
+def start_scene(bridge, task: str, seed: int, kind: str = 'near'):
     """(rng, style, start scene) of demonstration `seed`, as the demo generator draws them."""
     rng = np.random.default_rng(seed)
     style = Style.sample(rng)
-    start = arrange(task, bridge.reset(seed=seed), rng)
+    start = arrange(task, bridge.reset(seed=seed), rng, kind)
     assert start is not None, f'{task}: seed {seed} cannot be arranged'
     return rng, style, start
 
 
-def demo(bridge, task: str, seed: int, gripper: float | None = None) -> dict:
-    """One demonstration through the bridge; `gripper` overrides the operator's gripper command."""
-    rng, style, start = start_scene(bridge, task, seed)
+def demo(bridge, task: str, seed: int, gripper: float | None = None, kind: str = 'near') -> dict:
+    """One demonstration through the bridge; `gripper` overrides the operator's gripper command,
+    `kind` is where the arm starts (`arrange`)."""
+    rng, style, start = start_scene(bridge, task, seed, kind)
     bridge.reset(state=start)
     for _ in range(SETTLE_TICKS):
         bridge.step()
@@ -113,6 +114,42 @@ def test_arranged_scenes_meet_the_precondition_in_physics(bridge):
             assert TASKS[task].precondition(settled), task
         for name, b in settled.blocks.items():
             assert np.linalg.norm(b.pos - start.blocks[name].pos) < 0.01, (task, name)
+
+
+def test_a_far_start_keeps_the_scene_and_starts_the_arm_anywhere_over_the_desk_or_at_home(bridge):
+    """`start='far'` draws after what a near start draws: same blocks and joints, another arm
+    (at home for about a quarter of the starts), except for the place tasks, which start near."""
+    homes, spread = 0, []
+    for i in range(24):
+        task = ('turn_on_led', 'lift_red_block_table', 'open_drawer', 'push_blue_block_left')[i % 4]
+        scene = bridge.reset(seed=30 + i)
+        near = arrange(task, scene, np.random.default_rng(30 + i))
+        far = arrange(task, scene, np.random.default_rng(30 + i), 'far')
+        assert near is not None and far is not None, task
+        assert far.drawer == near.drawer and far.led == near.led
+        for name, b in far.blocks.items():
+            np.testing.assert_array_equal(b.pos, near.blocks[name].pos)
+        assert far.arm != near.arm, task
+        homes += far.arm == list(fr3.HOME)
+        spread.append(skills.start_tcp(far)[:2])
+    assert 2 <= homes <= 12
+    assert np.ptp(np.array(spread)[:, 1]) > 0.4  # across the desk, not only near each task
+    place = bridge.reset(seed=3)
+    assert (arrange('place_in_slider', place, np.random.default_rng(3), 'far').arm
+            == arrange('place_in_slider', place, np.random.default_rng(3)).arm)
+    with pytest.raises(ValueError, match="start must be one of near, far, not 'there'"):
+        arrange('turn_on_led', place, np.random.default_rng(3), 'there')
+
+
+@pytest.mark.parametrize('task', ['turn_on_led', 'lift_red_block_table'])
+def test_the_operator_completes_a_task_from_a_far_start(bridge, task):
+    """The approach from across the desk or from home is part of the demonstration."""
+    for seed in SEEDS:
+        result = demo(bridge, task, seed, kind='far')
+        if result['success']:
+            break
+    assert result['success'], (task, result['reflex'])
+    assert np.linalg.norm(result['path'][0] - result['path'][-1]) > 0.05
 
 
 # --- variety, determinism, failure ---------------------------------------------------------------

@@ -62,3 +62,11 @@ def test_an_episode_that_times_out_stops_its_recording_and_the_next_one_records(
     record = run_episode(Driver(executor, client), 'turn_on_led', 4, 'steady')
     assert 'reason' not in record or 'recorder refused' not in str(record['reason'])
     assert record['success'] and (out / record['bag'].split('/')[-1]).exists()
+    assert record['start'] == 'near'
+
+
+def test_a_far_start_episode_says_so_in_its_metadata(worker):
+    executor, client, _, out = worker
+    record = run_episode(Driver(executor, client), 'turn_on_led', 6, 'steady', 'far')
+    assert record['success'] and record['start'] == 'far'
+    assert (out / record['bag'].split('/')[-1]).exists()

@@ -17,7 +17,8 @@ drawer.
 `arrange_scene` turns a random scene into one where a task makes sense and its motion is feasible
 (the joint that must move has room, the block to handle lies where the hand can reach it, the
 other blocks are out of the way), with the arm placed near the task, as where a previous task of a
-long play session ended.
+long play session ended, or (`start='far'`) anywhere over the desk or at home, as where a chain
+starts or a task elsewhere on the desk ended.
 
 Geometry (base frame, from `taksie_sim_bridge.assets`; measured on the FR3 stand-in): the
 fingertips reach `TIP` below the TCP; closed, the two fingers form a probe `PROBE_ALONG` in half
@@ -30,9 +31,9 @@ task family), `planners` (the catalogue: task -> plan), `scene` (reading a scene
 arm's kinematics) and `arrange` (start scenes).
 """
 
-from .arrange import Infeasible, arrange_scene
+from .arrange import START_KINDS, Infeasible, arrange_scene
 from .desk import Waypoint, tcp_quat
 from .planners import plan
 from .reach import start_tcp
 
-__all__ = ['Infeasible', 'Waypoint', 'arrange_scene', 'plan', 'start_tcp', 'tcp_quat']
+__all__ = ['START_KINDS', 'Infeasible', 'Waypoint', 'arrange_scene', 'plan', 'start_tcp', 'tcp_quat']

@@ -1,6 +1,8 @@
 """A start scene for a task: the joint that must move has room, the block to handle lies where the
 hand can reach it, the other blocks are out of the way, the arm near the task (as where a previous
-task of a long play session ended); and the arm's kinematics for it.
+task of a long play session ended) or, for a `far` start, anywhere over the desk or at home (where a
+long-horizon chain starts its first task, or a task of another part of the desk ended); and the
+arm's kinematics for it.
 """
 
 import math
@@ -276,8 +278,16 @@ ARRANGERS = {'open_drawer': _drawer, 'close_drawer': _drawer,
              'unstack_block': _unstack, 'push_into_drawer': _push_into_drawer}
 
 
-def arrange_scene(task: str, state: SceneState, rng) -> SceneState:
-    """A start scene for `task` made from `state` (raises Infeasible)."""
+START_KINDS = ('near', 'far')  # where the arm starts: near the task, or anywhere over the desk or at home
+HOME_SHARE = 0.25  # of the far starts, at fr3.HOME (a chain's first task starts there)
+
+
+def arrange_scene(task: str, state: SceneState, rng, start: str = 'near') -> SceneState:
+    """A start scene for `task` made from `state` (raises Infeasible). A `far` start draws the arm
+    after everything a `near` one draws, so both share the scene; the place tasks, which start
+    with a block grasped near it, always start near."""
+    if start not in START_KINDS:
+        raise ValueError(f'start must be one of {", ".join(START_KINDS)}, not {start!r}')
     state = replace(state, blocks={n: BlockState(b.pos.copy(), b.quat.copy(), b.contacts)
                                    for n, b in state.blocks.items()})
     sc = _Scene(state, rng)
@@ -287,8 +297,19 @@ def arrange_scene(task: str, state: SceneState, rng) -> SceneState:
     gripper = (CLOSED if pushes and rng.random() < 0.5  # as a push before left it
                else OPEN if rng.random() < 0.8 else uniform(rng, 0.03, OPEN))
     out = replace(out, arm=start_arm(rng, focus, out, gripper), gripper=gripper)
+    if start == 'far' and not tasks.get(task).starts_holding:
+        out = replace(out, arm=far_arm(rng, out, gripper))
     out.validate()
     return out
+
+
+def far_arm(rng, state: SceneState, width: float) -> list:
+    """Arm joints at home, or with the hand over a random point of the desk (as near it as a
+    near start is to its task), wherever the task is."""
+    if rng.random() < HOME_SHARE:
+        return [float(v) for v in fr3.HOME]
+    (x0, x1), (y0, y1), _ = START_BOX
+    return start_arm(rng, vec(uniform(rng, x0, x1), uniform(rng, y0, y1), 0.0), state, width)
 
 
 def start_arm(rng, focus: np.ndarray, state: SceneState, width: float = OPEN) -> list:
