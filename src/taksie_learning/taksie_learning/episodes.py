@@ -20,6 +20,7 @@ Each bag is decoded once into an .npz cache (no pickles) keyed by its files, the
 
 import hashlib
 import json
+import os
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 
@@ -309,13 +310,23 @@ def load(bag: Path, topics: EpisodeTopics = EpisodeTopics(), *, rate: float = co
 
 
 def find_bags(root: Path) -> list:
-    """Every rosbag2 directory (one holding metadata.yaml) under root, sorted."""
+    """Every rosbag2 directory (one holding metadata.yaml) under root, sorted. Links to folders are
+    followed, each folder once, so a data set can be a folder of links to bags of several sets."""
     root = Path(root)
     if (root / 'metadata.yaml').exists():
         return [root]
     if not root.is_dir():
         raise EpisodeError(f'{root} is not a folder of bags')
-    return sorted(p.parent for p in root.rglob('metadata.yaml'))
+    found, seen = [], set()
+    for folder, subfolders, files in os.walk(root, followlinks=True):
+        real = os.path.realpath(folder)
+        if real in seen:  # a link back up, or two links to one folder
+            subfolders.clear()
+            continue
+        seen.add(real)
+        if 'metadata.yaml' in files:
+            found.append(Path(folder))
+    return sorted(found)
 
 
 def _warm(job: tuple) -> str | None:

@@ -154,6 +154,18 @@ def test_load_all_skips_and_reports_unreadable_bags(tmp_path):
     assert len(messages) == 1 and 'bad' in messages[0]
 
 
+def test_a_folder_of_links_to_bags_of_two_sets_is_one_data_set(tmp_path):
+    write_bag(tmp_path / 'near' / 'a')
+    write_bag(tmp_path / 'far' / 'b')
+    mix = tmp_path / 'mix'
+    mix.mkdir()
+    (mix / 'near').symlink_to(tmp_path / 'near', target_is_directory=True)
+    (mix / 'b').symlink_to(tmp_path / 'far' / 'b', target_is_directory=True)
+    (mix / 'again').symlink_to(mix, target_is_directory=True)  # a loop is walked once
+    assert [p.name for p in episodes.find_bags(mix)] == ['b', 'a']
+    assert sorted(e.name for e in episodes.load_all(mix, cache=None)) == ['a', 'b']
+
+
 def test_workers_decode_into_the_cache_and_a_transform_keeps_the_split(tmp_path, monkeypatch):
     for i in range(5):
         write_bag(tmp_path / 'bags' / f'demo{i}')
