@@ -129,8 +129,7 @@ def arrange(task: str, state: SceneState, rng, start: str = 'near') -> SceneStat
     has grasped one: the scene has a free block on the desk top for it (and the drawer open).
     """
     task_def = tasks.get(task)
-    if start not in skills.START_KINDS:
-        raise ValueError(f'start must be one of {", ".join(skills.START_KINDS)}, not {start!r}')
+    skills.check_start(start)  # before the try: a wrong kind is an error, not an infeasible scene
     try:
         out = skills.arrange_scene(task, state, rng, start)
         skills.plan(task, out, np.random.default_rng(PLAN_SEED))  # can it be planned at all?

@@ -30,6 +30,7 @@ from taksie_ros.qos import profile
 from taksie_sim_bridge.client import Driver, SimClient
 
 from .operator import STYLES, Operator, Style, arrange
+from .skills import START_KINDS
 from .teleop import TELEOP_ENABLE, TELEOP_GRIPPER, TELEOP_TWIST
 
 SETTLE = 0.5  # s of sim time after the operator lets go, before success is read
@@ -197,15 +198,19 @@ def main(args=None) -> None:
     client.declare_parameter('task', 'open_drawer')
     client.declare_parameter('seed', 0)
     client.declare_parameter('style', 'human')
+    client.declare_parameter('start', 'near')
     executor = SingleThreadedExecutor()
     executor.add_node(client)
     code = 1
     try:
         task, style = client.get_parameter('task').value, client.get_parameter('style').value
         tasks.get(task)
+        start = client.get_parameter('start').value
         if style not in STYLES:
             raise RuntimeError(f"parameter 'style': {style!r} is not one of {STYLES}")
-        record = run_episode(Driver(executor, client), task, client.get_parameter('seed').value, style)
+        if start not in START_KINDS:
+            raise RuntimeError(f"parameter 'start': {start!r} is not one of {START_KINDS}")
+        record = run_episode(Driver(executor, client), task, client.get_parameter('seed').value, style, start)
         print(json.dumps(record))
         code = 0 if record['success'] else 1
     except (tasks.UnknownTaskError, TimeoutError, RuntimeError) as err:

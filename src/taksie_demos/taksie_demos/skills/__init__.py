@@ -31,9 +31,9 @@ task family), `planners` (the catalogue: task -> plan), `scene` (reading a scene
 arm's kinematics) and `arrange` (start scenes).
 """
 
-from .arrange import START_KINDS, Infeasible, arrange_scene
+from .arrange import START_KINDS, Infeasible, arrange_scene, check_start
 from .desk import Waypoint, tcp_quat
 from .planners import plan
 from .reach import start_tcp
 
-__all__ = ['START_KINDS', 'Infeasible', 'Waypoint', 'arrange_scene', 'plan', 'start_tcp', 'tcp_quat']
+__all__ = ['START_KINDS', 'Infeasible', 'Waypoint', 'arrange_scene', 'check_start', 'plan', 'start_tcp', 'tcp_quat']

@@ -282,12 +282,17 @@ START_KINDS = ('near', 'far')  # where the arm starts: near the task, or anywher
 HOME_SHARE = 0.25  # of the far starts, at fr3.HOME (a chain's first task starts there)
 
 
+def check_start(start: str) -> None:
+    """Raises ValueError naming the kinds unless ``start`` is one of :data:`START_KINDS`."""
+    if start not in START_KINDS:
+        raise ValueError(f'start must be one of {", ".join(START_KINDS)}, not {start!r}')
+
+
 def arrange_scene(task: str, state: SceneState, rng, start: str = 'near') -> SceneState:
     """A start scene for `task` made from `state` (raises Infeasible). A `far` start draws the arm
     after everything a `near` one draws, so both share the scene; the place tasks, which start
     with a block grasped near it, always start near."""
-    if start not in START_KINDS:
-        raise ValueError(f'start must be one of {", ".join(START_KINDS)}, not {start!r}')
+    check_start(start)
     state = replace(state, blocks={n: BlockState(b.pos.copy(), b.quat.copy(), b.contacts)
                                    for n, b in state.blocks.items()})
     sc = _Scene(state, rng)
