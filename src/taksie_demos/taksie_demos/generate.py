@@ -32,8 +32,8 @@ from taksie_common import tasks
 from taksie_common.report import table
 
 from .operator import STYLES
-from .skills import START_KINDS
 from .operator_node import CONTROL_RATE, episode_seed
+from .skills import START_KINDS
 
 DOMAIN_BASE = 60  # the first ROS_DOMAIN_ID a worker may get; each worker gets its own free domain
 DOMAIN_LIMIT = 101  # Fast DDS: domain ids up to 232 on Linux; the ports of 60..100 are free here
