@@ -95,8 +95,8 @@ def run_prelude(bridge: Bridge, operator: Operator, ticks: int) -> bool:
 
 
 def start(bridge: Bridge, task: str, seed: int, ticks: int, kind: str = 'near') -> bool:
-    """The demo's start scene (the arm near the task or, ``kind`` 'far', where the demo's arm
-    started), its precondition set up as the demonstrator did; False when the scene cannot be
+    """The demo's start scene (the arm near the task or, ``kind`` 'far' or 'home', where the
+    demo's arm started), its precondition set up as the demonstrator did; False when the scene cannot be
     arranged or the grasp of a place task failed."""
     rng = np.random.default_rng(seed)
     style = Style.sample(rng)  # the operator drew its style first; the scene's draws follow

@@ -161,8 +161,9 @@ def parser() -> argparse.ArgumentParser:
                              'twist_noise); the recorded commands, the labels, stay the operator\'s')
     parser.add_argument('--start', choices=START_KINDS, default='near',
                         help="where the arm starts: 'near' the task (as a previous task of a play session ended) "
-                             "or 'far' (anywhere over the desk or at home, as a chain's first task starts: "
-                             "the demo shows the approach); the place tasks always start near, holding the block")
+                             "or 'far' (anywhere over the desk or, a quarter of them, at home: the demo shows "
+                             "the approach) or 'home' (at home with the hand open, as a chain's first task "
+                             "starts); the place tasks always start near, holding the block")
     parser.add_argument('--worker-jobs', type=Path, help=argparse.SUPPRESS)
     parser.add_argument('--worker-results', type=Path, help=argparse.SUPPRESS)
     return parser

@@ -137,15 +137,31 @@ def test_a_far_start_keeps_the_scene_and_starts_the_arm_anywhere_over_the_desk_o
     place = bridge.reset(seed=3)
     assert (arrange('place_in_slider', place, np.random.default_rng(3), 'far').arm
             == arrange('place_in_slider', place, np.random.default_rng(3)).arm)
-    with pytest.raises(ValueError, match="start must be one of near, far, not 'there'"):
+    with pytest.raises(ValueError, match="start must be one of near, far, home, not 'there'"):
         arrange('turn_on_led', place, np.random.default_rng(3), 'there')
 
 
-@pytest.mark.parametrize('task', ['turn_on_led', 'lift_red_block_table'])
-def test_the_operator_completes_a_task_from_a_far_start(bridge, task):
+def test_a_home_start_keeps_the_scene_with_the_arm_at_home_and_the_hand_open(bridge):
+    """`start='home'` is a chain's first start: the near scene, the arm at fr3.HOME, the hand
+    open; the place tasks still start near."""
+    for i, task in enumerate(('push_blue_block_left', 'turn_off_led', 'lift_red_block_table')):
+        scene = bridge.reset(seed=50 + i)
+        near = arrange(task, scene, np.random.default_rng(50 + i))
+        home = arrange(task, scene, np.random.default_rng(50 + i), 'home')
+        assert home.arm == [float(v) for v in fr3.HOME] and home.gripper == fr3.GRIPPER_MAX_WIDTH, task
+        for name, b in home.blocks.items():
+            np.testing.assert_array_equal(b.pos, near.blocks[name].pos)
+    place = bridge.reset(seed=3)
+    assert (arrange('place_in_drawer', place, np.random.default_rng(3), 'home').arm
+            == arrange('place_in_drawer', place, np.random.default_rng(3)).arm)
+
+
+@pytest.mark.parametrize('task, kind', [('turn_on_led', 'far'), ('lift_red_block_table', 'far'),
+                                        ('push_pink_block_right', 'home')])
+def test_the_operator_completes_a_task_from_a_far_start(bridge, task, kind):
     """The approach from across the desk or from home is part of the demonstration."""
     for seed in SEEDS:
-        result = demo(bridge, task, seed, kind='far')
+        result = demo(bridge, task, seed, kind=kind)
         if result['success']:
             break
     assert result['success'], (task, result['reflex'])

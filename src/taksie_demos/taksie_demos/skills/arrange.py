@@ -278,7 +278,7 @@ ARRANGERS = {'open_drawer': _drawer, 'close_drawer': _drawer,
              'unstack_block': _unstack, 'push_into_drawer': _push_into_drawer}
 
 
-START_KINDS = ('near', 'far')  # where the arm starts: near the task, or anywhere over the desk or at home
+START_KINDS = ('near', 'far', 'home')  # the arm near the task, anywhere over the desk or at home, at home
 HOME_SHARE = 0.25  # of the far starts, at fr3.HOME (a chain's first task starts there)
 
 
@@ -290,8 +290,9 @@ def check_start(start: str) -> None:
 
 def arrange_scene(task: str, state: SceneState, rng, start: str = 'near') -> SceneState:
     """A start scene for `task` made from `state` (raises Infeasible). A `far` start draws the arm
-    after everything a `near` one draws, so both share the scene; the place tasks, which start
-    with a block grasped near it, always start near."""
+    after everything a `near` one draws, so both share the scene; a `home` start puts the arm at
+    fr3.HOME with the hand open, as a chain starts; the place tasks, which start with a block
+    grasped near it, always start near."""
     check_start(start)
     state = replace(state, blocks={n: BlockState(b.pos.copy(), b.quat.copy(), b.contacts)
                                    for n, b in state.blocks.items()})
@@ -304,6 +305,8 @@ def arrange_scene(task: str, state: SceneState, rng, start: str = 'near') -> Sce
     out = replace(out, arm=start_arm(rng, focus, out, gripper), gripper=gripper)
     if start == 'far' and not tasks.get(task).starts_holding:
         out = replace(out, arm=far_arm(rng, out, gripper))
+    if start == 'home' and not tasks.get(task).starts_holding:
+        out = replace(out, arm=[float(v) for v in fr3.HOME], gripper=OPEN)
     out.validate()
     return out
 
