@@ -8,7 +8,7 @@ from taksie_bringup.methods import GENERATED, METHODS, PROGRESS
 from taksie_bringup.sim_check import Setup, counts, evaluator_settings, rollout, start
 from taksie_common import tasks
 from taksie_demos.skills import start_tcp
-from taksie_policy.core import Command, SafetyConfig
+from taksie_policy.core import Command, SafetyConfig, safe_target
 from taksie_sim_bridge.core import Bridge, BridgeConfig
 
 
@@ -45,6 +45,16 @@ def test_a_far_demo_starts_where_its_arm_did(bridge):
     far = bridge.scene_state()
     assert far.led == near.led and far.slider == near.slider
     assert np.linalg.norm(start_tcp(far) - start_tcp(near)) > 0.05
+
+
+
+def test_a_home_start_lies_inside_the_policys_workspace(bridge):
+    """A chain's first task starts at fr3.HOME: holding there must not be clamped into the box
+    (the box once ended 14 cm below the home TCP, and every first command pulled the arm down)."""
+    assert start(bridge, 'turn_on_led', 5, ticks=16, kind='home')
+    pos, quat = bridge.tcp_pose()
+    target, _, _, clamped = safe_target(np.array([0, 0, 0, 0, 0, 0, 1.0]), pos, quat, SafetyConfig(), (pos, quat))
+    assert not clamped and np.allclose(target, pos)
 
 
 class Recorder:

@@ -9,7 +9,7 @@ policy:
     max_step: 0.015  # translation cap per control step (m)
     max_rotation: 0.06  # rotation cap per control step (rad)
     workspace_min: [0.15, -0.6, -0.16]  # workspace box in the base frame (m)
-    workspace_max: [0.8, 0.6, 0.35]
+    workspace_max: [0.8, 0.6, 0.55]  # z: fr3.HOME's TCP is at 0.49, where chains start
     text_encoder: ""  # language checkpoints: CLIP directory; empty for MiniLM
     image_topic: "/camera/color/image_raw"
     wrist_image_topic: "/wrist_camera/color/image_raw"  # hand camera, for checkpoints that read it

@@ -70,9 +70,10 @@ class SafetyConfig:
     max_step: float = 0.015  # m per control step (0.225 m/s at 15 Hz; the bridge caps 0.25 m/s)
     max_rotation: float = 0.06  # rad per control step (0.9 rad/s at 15 Hz; the bridge caps 1.0)
     absurd_step: float = 0.1  # m: an action this large is a model failure, never clamped into motion
-    # The desk's reach in the base frame: demos span x 0.20..0.72, y -0.47..0.52, z -0.13..0.21 m.
+    # The desk's reach in the base frame: demos span x 0.20..0.72, y -0.47..0.52, z -0.13..0.21 m
+    # from near starts and up to z 0.49 from home (fr3.HOME's TCP, where every chain starts).
     workspace_min: tuple[float, float, float] = (0.15, -0.6, -0.16)
-    workspace_max: tuple[float, float, float] = (0.8, 0.6, 0.35)
+    workspace_max: tuple[float, float, float] = (0.8, 0.6, 0.55)
     # Applied to the previous target (not the measured pose), a target may lead the measured pose
     # by at most this much: against an obstacle it stops, and the contact force with it.
     max_lead: float = 0.03  # m
@@ -116,17 +117,19 @@ def safe_target(action: np.ndarray, pos: np.ndarray, quat: np.ndarray, cfg: Safe
     base_pos, base_quat = (pos, quat) if reference is None else reference
     target = base_pos + dpos
     q = geometry.normalize(geometry.mul(geometry.from_rotvec(drot), base_quat))
+    boxed = np.clip(target, cfg.workspace_min, cfg.workspace_max)
+    target, clamped = boxed, clamped or bool(np.any(boxed != target))
+    # The lead is capped after the box, so an arm outside the box walks back into it instead of
+    # being sent the box's nearest point however far away that is.
+    lead, most = target - pos, cfg.max_step if reference is None else cfg.max_lead
+    if np.linalg.norm(lead) > most:
+        target, clamped = pos + lead * (most / np.linalg.norm(lead)), True
     if reference is not None:
-        lead = target - pos
-        if np.linalg.norm(lead) > cfg.max_lead:
-            target, clamped = pos + lead * (cfg.max_lead / np.linalg.norm(lead)), True
         turn = geometry.rotation_between(quat, q)
         if np.linalg.norm(turn) > cfg.max_lead_rotation:
             q = geometry.normalize(geometry.mul(geometry.from_rotvec(turn * (cfg.max_lead_rotation / np.linalg.norm(turn))), quat))
             clamped = True
-    boxed = np.clip(target, cfg.workspace_min, cfg.workspace_max)
-    clamped |= bool(np.any(boxed != target))
-    return boxed, q, (1.0 if action[6] >= 0 else -1.0), clamped
+    return target, q, (1.0 if action[6] >= 0 else -1.0), clamped
 
 
 EXECUTIONS = ('average', 'latest', 'open_loop')

@@ -46,6 +46,18 @@ def test_the_workspace_box_holds():
     assert clamped and target[0] == pytest.approx(CFG.workspace_max[0])
 
 
+
+@pytest.mark.parametrize('chained', [False, True])
+def test_an_arm_outside_the_box_walks_back_into_it(chained):
+    """Clamping into the box never sends a target farther from the arm than one step (measured)
+    or the lead cap (chained): an arm above the box is led down, not pulled at once."""
+    above = np.array([0.5, 0.0, CFG.workspace_max[2] + 0.1])
+    target, _, _, clamped = safe_target(act(), above, QUAT, CFG, (above, QUAT) if chained else None)
+    most = CFG.max_lead if chained else CFG.max_step
+    assert clamped and np.linalg.norm(target - above) == pytest.approx(most)
+    assert target[2] == pytest.approx(above[2] - most) and np.allclose(target[:2], above[:2])
+
+
 @pytest.mark.parametrize('bad', [act((np.nan, 0, 0)), act(drot=(np.inf, 0, 0)), act((0.5, 0, 0)),
                                  np.zeros(6)])
 def test_non_finite_absurd_or_malformed_actions_never_reach_the_arm(bad):
