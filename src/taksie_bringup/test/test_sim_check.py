@@ -47,7 +47,6 @@ def test_a_far_demo_starts_where_its_arm_did(bridge):
     assert np.linalg.norm(start_tcp(far) - start_tcp(near)) > 0.05
 
 
-
 def test_a_home_start_lies_inside_the_policys_workspace(bridge):
     """A chain's first task starts at fr3.HOME: holding there must not be clamped into the box
     (the box once ended 14 cm below the home TCP, and every first command pulled the arm down)."""

@@ -158,7 +158,7 @@ def test_a_home_start_keeps_the_scene_with_the_arm_at_home_and_the_hand_open(bri
 
 @pytest.mark.parametrize('task, kind', [('turn_on_led', 'far'), ('lift_red_block_table', 'far'),
                                         ('push_pink_block_right', 'home')])
-def test_the_operator_completes_a_task_from_a_far_start(bridge, task, kind):
+def test_the_operator_completes_a_task_from_afar_or_from_home(bridge, task, kind):
     """The approach from across the desk or from home is part of the demonstration."""
     for seed in SEEDS:
         result = demo(bridge, task, seed, kind=kind)

@@ -118,10 +118,12 @@ def safe_target(action: np.ndarray, pos: np.ndarray, quat: np.ndarray, cfg: Safe
     target = base_pos + dpos
     q = geometry.normalize(geometry.mul(geometry.from_rotvec(drot), base_quat))
     boxed = np.clip(target, cfg.workspace_min, cfg.workspace_max)
-    target, clamped = boxed, clamped or bool(np.any(boxed != target))
+    clamped |= bool(np.any(boxed != target))
+    target = boxed
     # The lead is capped after the box, so an arm outside the box walks back into it instead of
     # being sent the box's nearest point however far away that is.
-    lead, most = target - pos, cfg.max_step if reference is None else cfg.max_lead
+    lead = target - pos
+    most = cfg.max_step if reference is None else cfg.max_lead
     if np.linalg.norm(lead) > most:
         target, clamped = pos + lead * (most / np.linalg.norm(lead)), True
     if reference is not None:

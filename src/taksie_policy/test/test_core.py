@@ -46,7 +46,6 @@ def test_the_workspace_box_holds():
     assert clamped and target[0] == pytest.approx(CFG.workspace_max[0])
 
 
-
 @pytest.mark.parametrize('chained', [False, True])
 def test_an_arm_outside_the_box_walks_back_into_it(chained):
     """Clamping into the box never sends a target farther from the arm than one step (measured)
