@@ -4,6 +4,8 @@ import json
 import subprocess
 from pathlib import Path
 
+from taksie_common.chains import chain_seeds
+
 ROOT = Path(__file__).resolve().parents[1]
 SAMPLE = ROOT / 'bags' / 'sample'
 ENCODER = ROOT / 'checkpoints' / 'representation'
@@ -127,3 +129,22 @@ def test_sim_check_follows_the_committed_generators_subgoals(tmp_path):
     missing = ros2run('taksie_bringup', 'sim_check', '--demos', SAMPLE, '--goals', 'generated',
                       '--generator', tmp_path / 'nowhere')
     assert missing.returncode == 1 and 'nowhere' in missing.stderr
+
+
+def test_sim_check_runs_evaluates_chains_in_one_process(tmp_path):
+    """`--chains N`: the chains `evaluate --chains N` runs (same seeds, same sampled tasks), each
+    from its random scene, a failure ending the chain; rows, the table and the plot written."""
+    out = tmp_path / 'chains'
+    run = ros2run('taksie_bringup', 'sim_check', '--goals', 'generated', '--chains', '2', '--steps', '6',
+                  '--lambda', '5', '--generator-steps', '2', '--out', out)
+    assert run.returncode == 0, run.stderr[-2000:]
+    rows = [json.loads(line) for line in (out / 'chains.jsonl').read_text().splitlines()]
+    assert [r['seed'] for r in rows] == chain_seeds(2, 0)
+    for r in rows:
+        assert len(r['tasks']) == 5 and r['completed'] == sum(t['success'] for t in r['subtasks'])
+        assert [t['task'] for t in r['subtasks']] == r['tasks'][:len(r['subtasks'])]
+        assert all(t['steps'] <= 6 for t in r['subtasks']) and not r['subtasks'][-1]['success']
+    assert '| taksie | 2 |' in (out / 'chains.md').read_text()
+    assert (out / 'chains.png').read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
+    bad = ros2run('taksie_bringup', 'sim_check', '--goals', 'keyframes', '--chains', '2')
+    assert bad.returncode == 2 and '--chains needs --goals generated' in bad.stderr

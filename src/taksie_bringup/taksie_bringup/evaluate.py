@@ -42,11 +42,12 @@ from rclpy.parameter import Parameter
 
 from taksie_common import contract as c
 from taksie_common import tasks
+from taksie_common.chains import chain_seeds
 from taksie_learning import episodes, representation, subgoals
 from taksie_sim_bridge.client import Driver
 
 from .evaluation_report import comparison, plot_chains, report
-from .experimenter import Chain, Experimenter, Rollout, RolloutRecorder, chain_seeds, run_chain, run_rollout
+from .experimenter import Chain, Experimenter, Rollout, RolloutRecorder, run_chain, run_rollout
 from .filmstrip import filmstrip
 from .methods import CHAIN_GOALS, CHAIN_LENGTH, METHODS, Method, method_graph
 from .runner import Graph, GraphError, parse_set

@@ -77,7 +77,7 @@ def _single_tables(shown: dict, args) -> list:
             table(['task'] + list(shown), task_rows).rstrip('\n')]
 
 
-def _chain_tables(chain_results: dict, args) -> list:
+def chain_tables(chain_results: dict, args) -> list:
     """Chains as the paper reports them, then the paper's own rows for the methods shown."""
     chain_rows = []
     for name, rows in chain_results.items():
@@ -113,7 +113,7 @@ def report(results: dict, args, chain_results: dict | None = None, reruns: dict 
     if chain_results:
         if lines:
             lines.append('')
-        lines += _chain_tables(chain_results, args)
+        lines += chain_tables(chain_results, args)
     if lines:
         lines += ['', 'How the rollouts ran (each rollout\'s last try; a rollout whose policy commands fell below '
                   '90 % of 15 Hz is rerun, up to 3 tries):', '',

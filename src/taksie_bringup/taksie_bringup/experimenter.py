@@ -18,7 +18,7 @@ from std_srvs.srv import Trigger
 from taksie_common import bags, chains, tasks
 from taksie_common import contract as c
 from taksie_common.contract import CONTROL_RATE
-from taksie_demos.operator_node import SETTLE_START, episode_seed, start_scene
+from taksie_demos.operator_node import SETTLE_START, start_scene
 from taksie_learning import episodes, subgoals
 from taksie_ros import convert
 from taksie_ros.qos import profile
@@ -47,11 +47,6 @@ class Chain:
     @property
     def key(self) -> str:
         return f'chain/{self.seed}'
-
-
-def chain_seeds(n: int, seed: int) -> list[int]:
-    """``n`` scene seeds for chains, stable per (seed, index) and apart from the demos' seeds."""
-    return [episode_seed(seed, 'chain', i) for i in range(n)]
 
 
 class Experimenter(SimClient):

@@ -115,47 +115,38 @@ def start(bridge: Bridge, task: str, seed: int, ticks: int, kind: str = 'near') 
     return True
 
 
-def rollout(s: Setup, demo: episodes.Episode, keyframes: np.ndarray | None) -> dict:
+def control(s: Setup, task: str, goal_for, n: int, final_tcp: np.ndarray | None = None,
+            actions: np.ndarray | None = None) -> dict:
+    """``task`` from the scene as it stands, for at most ``n`` control steps: each step renders the
+    camera, lets the evaluator judge the frame and runs the policy's step (or, with ``actions``,
+    executes the next label). ``goal_for(i, frame)`` gives subgoal ``i`` for the camera's ``frame``
+    (None at the start: the current view) or None to keep the current one; a rollout with
+    ``actions`` runs every label, the others end at success or a reflex."""
     bridge, world = s.bridge, s.bridge.world
-    task, seed = demo.metadata['task'], int(demo.metadata['seed'])
     ticks = round(bridge.config.physics_rate / CONTROL_RATE)
-    if not start(bridge, task, seed, ticks, demo.metadata.get('start', 'near')):
-        return {'task': task, 'seed': seed, 'demo': demo.name, 'success': False, 'progress': 0.0,
-                'reason': 'cannot set up the start scene'}
     bridge.set_task(task)
     task_def, scene0 = tasks.get(task), bridge.scene_state()
-    if s.goals == 'generated':
-        s.planner.begin(demo.instruction)
-        goal = s.planner.next(world.render()).image
-    else:
-        goal = keyframes[0] if s.goals == 'keyframes' else demo.frames[-1]
-    goal_index = 0
+    goal, goal_index = goal_for(0, None), 0
     if s.evaluator is not None:
         s.evaluator.set_subgoal(goal)
     if s.policy is not None:
         s.policy.hold(world.gripper_width())  # every rollout starts from the gripper the scene gives
-    final_tcp = demo.ee_pose[-1, :3]
     reference = bridge.tcp_pose() if s.integrate else None
     success, closest, refused, force, progress = False, np.inf, 0, 0.0, 0.0
-    n = len(demo.actions) if s.goals == 'replay' else s.steps
     frames, wrists = deque(maxlen=s.image_delay + 1), deque(maxlen=s.image_delay + 1)
     for t in range(n):
         frame = world.render()
         frames.append(frame)
         if s.evaluator is not None and t:  # the evaluator judges the frame the policy is about to see
             verdict = s.evaluator.observe(frame, t / CONTROL_RATE)
-            if verdict and verdict.request and s.goals == 'generated':
-                goal_index += 1
-                goal = s.planner.next(frame).image
-                s.evaluator.set_subgoal(goal)
-            elif verdict and verdict.request and goal_index < len(keyframes) - 1:
-                goal_index += 1
-                goal = keyframes[goal_index]
+            nxt = goal_for(goal_index + 1, frame) if verdict and verdict.request else None
+            if nxt is not None:
+                goal, goal_index = nxt, goal_index + 1
                 s.evaluator.set_subgoal(goal)
         pos, quat = bridge.tcp_pose()
         try:
-            if s.goals == 'replay':
-                target, tquat, grip, _ = safe_target(demo.actions[t], pos, quat, s.safety, reference)
+            if actions is not None:
+                target, tquat, grip, _ = safe_target(actions[t], pos, quat, s.safety, reference)
                 reference = (target, tquat) if s.integrate else None
             else:
                 wrist = world.render_wrist() if s.policy.uses_wrist else None
@@ -177,21 +168,51 @@ def rollout(s: Setup, demo: episodes.Episode, keyframes: np.ndarray | None) -> d
             force = max(force, world.external_force())
             if bridge.mode is Mode.REFLEX:
                 break
-        closest = min(closest, float(np.linalg.norm(bridge.tcp_pose()[0] - final_tcp)))
+        if final_tcp is not None:
+            closest = min(closest, float(np.linalg.norm(bridge.tcp_pose()[0] - final_tcp)))
         if bridge.mode is Mode.REFLEX:
             break
         progress = max(progress, task_def.progress(scene0, bridge.scene_state()))
         if progress >= 1.0:
             success = True
-            if s.goals != 'replay':  # a replay runs to its end: its final TCP is the check
+            if actions is None:  # a replay runs to its end: its final TCP is the check
                 break
-    return {'task': task, 'category': task_def.category, 'seed': seed, 'demo': demo.name, 'success': success,
-            'steps': t + 1, 'progress': round(progress, 3),
-            'reflex': bridge.errors[0] if bridge.errors else None,
-            'reflex_detail': getattr(bridge, 'reflex_detail', None) if bridge.errors else None,
-            'closest_m': round(closest, 4),
-            'final_m': round(float(np.linalg.norm(bridge.tcp_pose()[0] - final_tcp)), 4),
-            'max_force_n': round(force, 1), 'subgoals': goal_index + 1, 'refused': refused}
+    row = {'task': task, 'category': task_def.category, 'success': success, 'steps': t + 1,
+           'progress': round(progress, 3), 'reflex': bridge.errors[0] if bridge.errors else None,
+           'reflex_detail': getattr(bridge, 'reflex_detail', None) if bridge.errors else None,
+           'max_force_n': round(force, 1), 'subgoals': goal_index + 1, 'refused': refused}
+    if final_tcp is not None:
+        row.update(closest_m=round(closest, 4), final_m=round(float(np.linalg.norm(bridge.tcp_pose()[0] - final_tcp)), 4))
+    return row
+
+
+def generated_goals(s: Setup, instruction: str):
+    """``control``'s goal_for with TaKSIE's subgoals for ``instruction``: a new one from the frame
+    whenever the evaluator asks, as the generator node makes them."""
+    s.planner.begin(instruction)
+    return lambda i, frame: s.planner.next(s.bridge.world.render() if frame is None else frame).image
+
+
+def demo_goals(s: Setup, demo: episodes.Episode, keyframes: np.ndarray | None):
+    """``control``'s goal_for for a demo's rollout: TaKSIE's subgoals on its instruction, its
+    keyframes one after the other, or its final frame."""
+    if s.goals == 'generated':
+        return generated_goals(s, demo.instruction)
+    if s.goals == 'keyframes':
+        return lambda i, frame: keyframes[i] if i < len(keyframes) else None
+    return lambda i, frame: demo.frames[-1] if i == 0 else None
+
+
+def rollout(s: Setup, demo: episodes.Episode, keyframes: np.ndarray | None) -> dict:
+    task, seed = demo.metadata['task'], int(demo.metadata['seed'])
+    ticks = round(s.bridge.config.physics_rate / CONTROL_RATE)
+    if not start(s.bridge, task, seed, ticks, demo.metadata.get('start', 'near')):
+        return {'task': task, 'seed': seed, 'demo': demo.name, 'success': False, 'progress': 0.0,
+                'reason': 'cannot set up the start scene'}
+    replay = s.goals == 'replay'
+    row = control(s, task, demo_goals(s, demo, keyframes), len(demo.actions) if replay else s.steps,
+                  demo.ee_pose[-1, :3], demo.actions if replay else None)
+    return {'task': task, 'category': row.pop('category'), 'seed': seed, 'demo': demo.name, **row}
 
 
 def counts(rows: list) -> dict:
@@ -384,6 +405,9 @@ def parser() -> argparse.ArgumentParser:
                     help="how the bridge tracks pose targets")
     ap.add_argument('--stiffness', type=float, default=ImpedanceGains.stiffness,
                     help='impedance stiffness (N/m)')
+    ap.add_argument('--chains', type=int, default=0,
+                    help='generated goals: run evaluate\'s first N chains instead of the demos (sim_chains)')
+    ap.add_argument('--chain-seed', type=int, default=0, help='chains: seed of their scenes and tasks, as evaluate\'s')
     ap.add_argument('--out', type=Path, default=Path('out/sim_check'))
     return ap
 
@@ -406,13 +430,15 @@ def main(argv=None) -> int:
         ap.exit(2, 'sim_check: error: --command-delay must lie in [0, one control step of physics ticks)\n')
     if args.interval < 1:
         ap.exit(2, 'sim_check: error: --interval must be at least 1\n')
+    if args.chains < 0 or (args.chains and args.goals != 'generated'):
+        ap.exit(2, 'sim_check: error: --chains needs --goals generated and must be >= 0\n')
     args.lam, args.delta = evaluator_settings(args.goals, args.lam, args.delta)
     try:
         EvaluatorConfig(delta=args.delta, lam=args.lam)
     except ValueError as err:
         ap.exit(2, f'sim_check: error: {err}\n')
     try:
-        eps = episodes.load_all(args.demos, log=lambda m: print(m, file=sys.stderr))
+        eps = [] if args.chains else episodes.load_all(args.demos, log=lambda m: print(m, file=sys.stderr))
         if args.goals != 'replay' and load_policy(args.policy).config.goal != 'image':
             ap.exit(2, f'sim_check: error: {args.policy} is not goal-image conditioned\n')
         if args.goals in ('keyframes', 'generated'):
@@ -421,6 +447,10 @@ def main(argv=None) -> int:
             make_planner(args, encoder)  # a missing checkpoint, a mismatched encoder, bad steps: named here
     except (episodes.EpisodeError, CheckpointError, ValueError, OSError) as err:
         ap.exit(1, f'sim_check: error: {err}\n')
+    if args.chains:
+        from .sim_chains import run  # it builds on this module
+        run(args, command)
+        return 0
     demos = choose(eps, wanted, args.per_task)
     if not demos:
         ap.exit(1, f'sim_check: error: no demo with task and seed metadata under {args.demos}\n')

@@ -9,7 +9,8 @@ import yaml
 
 from taksie_bringup.evaluate import parse_shard, row_key
 from taksie_bringup.evaluation_report import comparison, plot_chains, report
-from taksie_bringup.experimenter import Chain, chain_seeds, demo_goals
+from taksie_bringup.experimenter import Chain, demo_goals
+from taksie_common.chains import chain_seeds
 from taksie_bringup.methods import GENERATED, METHODS, method_graph
 
 

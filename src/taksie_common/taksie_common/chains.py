@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .scene_state import BLOCKS, SLIDER_RANGE, SceneState
-from .tasks import DRAWER_MOVE, STACK_DZ, TASKS
+from .tasks import DRAWER_MOVE, STACK_DZ, TASKS, episode_seed
 
 PLACES = ('table', 'slider', 'drawer', 'robot', 'stack')  # 'stack': on top of another block
 
@@ -117,6 +117,11 @@ def allowed(s: Symbols) -> list[str]:
     if s.held is not None:
         names = [n for n in names if TASKS[n].category == 'place']
     return names
+
+
+def chain_seeds(n: int, seed: int) -> list[int]:
+    """``n`` scene seeds for chains, stable per (seed, index) and apart from the demos' seeds."""
+    return [episode_seed(seed, 'chain', i) for i in range(n)]
 
 
 def sample_chain(start: Symbols, seed: int, length: int = 5) -> list[str] | None:

@@ -9,6 +9,7 @@ toward its threshold (0 none, 1 there), so that a failed rollout shows how near 
 """
 
 import math
+import zlib
 from dataclasses import dataclass
 from typing import Callable
 
@@ -61,6 +62,11 @@ class Task:
 class UnknownTaskError(KeyError):
     def __str__(self) -> str:
         return f'unknown task {self.args[0]!r}; known tasks: {", ".join(sorted(TASKS))}'
+
+
+def episode_seed(base: int, task: str, index: int) -> int:
+    """A stable seed per (base seed, task, demo index), independent of job order."""
+    return zlib.crc32(f'{base}/{task}/{index}'.encode()) & 0x7FFFFFFF
 
 
 def get(name: str) -> Task:

@@ -2,7 +2,7 @@
 
     ros2 run taksie_demos generate --out bags/sim --per-task 10 [--tasks open_drawer ...]
         [--workers 2] [--seed 0] [--storage sqlite3|mcap] [--size 96] [--wrist-size 96] [--style human|steady|scripted]
-        [--dart 0.02] [--start near|far]
+        [--dart 0.02] [--start near|far|home|chain]
 
 Each worker process runs a whole graph on its own ROS domain: the sim bridge (fast mode), the
 teleop node, the recorder and the scripted operator, talking over Fast DDS as on a real session.
@@ -32,7 +32,9 @@ from taksie_common import tasks
 from taksie_common.report import table
 
 from .operator import STYLES
-from .operator_node import CONTROL_RATE, episode_seed
+from taksie_common.tasks import episode_seed
+
+from .operator_node import CONTROL_RATE
 from .skills import START_KINDS
 
 DOMAIN_BASE = 60  # the first ROS_DOMAIN_ID a worker may get; each worker gets its own free domain
@@ -163,7 +165,9 @@ def parser() -> argparse.ArgumentParser:
                         help="where the arm starts: 'near' the task (as a previous task of a play session ended) "
                              "or 'far' (anywhere over the desk or, a quarter of them, at home: the demo shows "
                              "the approach) or 'home' (at home with the hand open, as a chain's first task "
-                             "starts); the place tasks always start near, holding the block")
+                             "starts) or 'chain' (the random scene as the sim draws it, nothing arranged, the arm at "
+                             "home: a chain's first task; a task whose precondition does not hold there is "
+                             "skipped); the place tasks always start near, holding the block")
     parser.add_argument('--worker-jobs', type=Path, help=argparse.SUPPRESS)
     parser.add_argument('--worker-results', type=Path, help=argparse.SUPPRESS)
     return parser

@@ -123,7 +123,8 @@ class Command:
 def arrange(task: str, state: SceneState, rng, start: str = 'near') -> SceneState | None:
     """A start scene for `task` made from `state` (a random scene): its precondition holds, the
     motion is feasible and the arm is near the task (``start='far'``: anywhere over the desk or at
-    home, :func:`skills.arrange_scene`); None if it cannot be arranged.
+    home; ``'chain'``: `state` as drawn, the arm at home, :func:`skills.arrange_scene`); None if it
+    cannot be arranged or, for a chain start, the task's precondition does not hold.
 
     For the place tasks the precondition (a block in the hand) holds once the operator's prelude
     has grasped one: the scene has a free block on the desk top for it (and the drawer open).
@@ -132,15 +133,14 @@ def arrange(task: str, state: SceneState, rng, start: str = 'near') -> SceneStat
     skills.check_start(start)  # before the try: a wrong kind is an error, not an infeasible scene
     try:
         out = skills.arrange_scene(task, state, rng, start)
-        skills.plan(task, out, np.random.default_rng(PLAN_SEED))  # can it be planned at all?
+        if task == 'place_in_drawer':
+            ok = out.drawer >= tasks.DRAWER_MOVE
+        else:  # a `chain` start keeps the drawn scene, where the task may make no sense
+            ok = task_def.starts_holding or task_def.precondition(out)
+        if ok:
+            skills.plan(task, out, np.random.default_rng(PLAN_SEED))  # can it be planned at all?
     except (skills.Infeasible, ValueError):
         return None
-    if task == 'place_in_drawer':
-        ok = out.drawer >= tasks.DRAWER_MOVE
-    elif tasks.get(task).starts_holding:
-        ok = True
-    else:
-        ok = task_def.precondition(out)
     return out if ok else None
 
 

@@ -12,7 +12,6 @@ recorder running (`generate` runs all of them for you).
 
 import json
 import sys
-import zlib
 from contextlib import suppress
 
 import numpy as np
@@ -37,11 +36,6 @@ SETTLE = 0.5  # s of sim time after the operator lets go, before success is read
 SETTLE_START = 0.2  # s of sim time after the scene is set, before the demonstration starts
 STEP_BUDGET = 400  # control steps a demonstration may take (CALVIN allows 360 per task)
 PRELUDE_STEPS = 450  # control steps the set-up before a recording may take (the operator's MAX_STEPS)
-
-
-def episode_seed(base: int, task: str, index: int) -> int:
-    """A stable seed per (base seed, task, demo index), independent of job order."""
-    return zlib.crc32(f'{base}/{task}/{index}'.encode()) & 0x7FFFFFFF
 
 
 class StepClock:

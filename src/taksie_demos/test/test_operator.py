@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from taksie_common import fr3, geometry
-from taksie_common.tasks import TASKS
+from taksie_common.tasks import TASKS, episode_seed
 from taksie_demos import skills
 from taksie_demos.operator import (CONTROL_RATE, MAX_SPEED, MAX_TURN, Command,
                                    Operator, Style, arrange)
@@ -137,7 +137,7 @@ def test_a_far_start_keeps_the_scene_and_starts_the_arm_anywhere_over_the_desk_o
     place = bridge.reset(seed=3)
     assert (arrange('place_in_slider', place, np.random.default_rng(3), 'far').arm
             == arrange('place_in_slider', place, np.random.default_rng(3)).arm)
-    with pytest.raises(ValueError, match="start must be one of near, far, home, not 'there'"):
+    with pytest.raises(ValueError, match="start must be one of near, far, home, chain, not 'there'"):
         arrange('turn_on_led', place, np.random.default_rng(3), 'there')
 
 
@@ -154,6 +154,30 @@ def test_a_home_start_keeps_the_scene_with_the_arm_at_home_and_the_hand_open(bri
     place = bridge.reset(seed=3)
     assert (arrange('place_in_drawer', place, np.random.default_rng(3), 'home').arm
             == arrange('place_in_drawer', place, np.random.default_rng(3)).arm)
+
+
+def test_a_chain_start_keeps_the_drawn_scene_and_skips_tasks_that_make_no_sense_there(bridge):
+    """`start='chain'` is a chain's first task: the random scene exactly as drawn (nothing moved
+    out of the way), the arm at home with the hand open; a task whose precondition does not hold
+    there gives None, and so does a stack with fewer than two blocks to stack (not an IndexError)."""
+    kept = 0
+    for i in range(12):
+        scene = bridge.reset(seed=70 + i)
+        task = 'turn_off_led' if scene.led else 'turn_on_led'
+        start = arrange(task, scene, np.random.default_rng(70 + i), 'chain')
+        if start is None:  # drawn, but no plan reaches the button from this scene
+            continue
+        kept += 1
+        assert start.arm == [float(v) for v in fr3.HOME] and start.gripper == fr3.GRIPPER_MAX_WIDTH
+        assert (start.drawer, start.slider, start.led) == (scene.drawer, scene.slider, scene.led)
+        for name, b in start.blocks.items():
+            np.testing.assert_array_equal(b.pos, scene.blocks[name].pos)
+        wrong = 'turn_on_led' if scene.led else 'turn_off_led'
+        assert arrange(wrong, scene, np.random.default_rng(70 + i), 'chain') is None
+    assert kept >= 6
+    for i in (1, 4, 6):  # scenes where the planner found one block to take and none to put it on
+        scene = bridge.reset(seed=episode_seed(0, 'stack_block', i))
+        assert arrange('stack_block', scene, np.random.default_rng(3), 'chain') is None
 
 
 @pytest.mark.parametrize('task, kind', [('turn_on_led', 'far'), ('lift_red_block_table', 'far'),

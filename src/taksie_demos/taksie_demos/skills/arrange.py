@@ -2,7 +2,8 @@
 hand can reach it, the other blocks are out of the way, the arm near the task (as where a previous
 task of a long play session ended) or, for a `far` start, anywhere over the desk or at home (where a
 long-horizon chain starts its first task, or a task of another part of the desk ended); and the
-arm's kinematics for it.
+arm's kinematics for it. A `chain` start arranges nothing: the random scene as the sim drew it, the
+arm at home, as `evaluate`'s chains start.
 """
 
 import math
@@ -278,7 +279,8 @@ ARRANGERS = {'open_drawer': _drawer, 'close_drawer': _drawer,
              'unstack_block': _unstack, 'push_into_drawer': _push_into_drawer}
 
 
-START_KINDS = ('near', 'far', 'home')  # the arm near the task, anywhere over the desk or at home, at home
+# the arm near the task, anywhere over the desk or at home, at home; or the scene as drawn, arm at home
+START_KINDS = ('near', 'far', 'home', 'chain')
 HOME_SHARE = 0.25  # of the far starts, at fr3.HOME (a chain's first task starts there)
 
 
@@ -291,11 +293,17 @@ def check_start(start: str) -> None:
 def arrange_scene(task: str, state: SceneState, rng, start: str = 'near') -> SceneState:
     """A start scene for `task` made from `state` (raises Infeasible). A `far` start draws the arm
     after everything a `near` one draws, so both share the scene; a `home` start puts the arm at
-    fr3.HOME with the hand open, as a chain starts; the place tasks, which start with a block
-    grasped near it, always start near."""
+    fr3.HOME with the hand open, as a chain starts; a `chain` start keeps `state` as it is (blocks
+    anywhere, others in the way, the hand open at home: a chain's first task), where the caller checks
+    the task's precondition; the place tasks, which start with a block grasped near it, always start
+    near."""
     check_start(start)
     state = replace(state, blocks={n: BlockState(b.pos.copy(), b.quat.copy(), b.contacts)
                                    for n, b in state.blocks.items()})
+    if start == 'chain' and not tasks.get(task).starts_holding:
+        out = replace(state, arm=[float(v) for v in fr3.HOME], gripper=OPEN)
+        out.validate()
+        return out
     sc = _Scene(state, rng)
     focus = ARRANGERS.get(task, _block)(sc, task, rng)
     out = sc.scene()

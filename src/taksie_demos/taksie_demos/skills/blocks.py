@@ -172,6 +172,8 @@ def place(rng, state: SceneState, surface: str) -> list:
 def stack(rng, state: SceneState) -> list:
     """Take the block nearest the hand and set it on the nearest other one, faces lined up."""
     names = graspable_on_table(state)
+    if len(names) < 2:
+        raise ValueError('fewer than two graspable blocks on the desk top to stack')
     top = nearest(state, names)[0]
     bottoms = [n for n in names if n != top and _stackable_on(state, n)] or \
         [n for n in names if n != top]

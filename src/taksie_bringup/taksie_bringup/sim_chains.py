@@ -1,0 +1,78 @@
+"""`sim_check --chains N`: `evaluate`'s long-horizon chains (CALVIN's LH-MTLC) in one process.
+
+The chain of each seed is the one `evaluate --chains N --chain-seed S` runs: the random scene of
+the seed as the sim draws it (the arm at home, the hand open), the tasks `taksie_common.chains`
+samples from it, one after the other without a reset, each for at most --steps control steps, the
+first failure ending the chain. The subgoals are TaKSIE's own (`--goals generated`: the
+generator's planner on each task's instruction, advanced by the progress evaluator), the policy
+steps as the node does (`sim_check.control`). Deterministic, so a change to the policy or the
+generator is judged on chains in minutes; the comparison itself runs through the node graph.
+
+Writes --out/chains.jsonl (one line per chain, the rows of `evaluate`'s chains.jsonl without the
+graph's timing fields), --out/chains.md (success at 1..5 tasks in a row with 95 % intervals) and
+--out/chains.png (success against chain position).
+"""
+from __future__ import annotations
+
+import json
+import multiprocessing
+import time
+from pathlib import Path
+
+from taksie_common import chains, tasks
+
+from .evaluation_report import chain_tables, plot_chains
+from .methods import CHAIN_LENGTH
+from .sim_check import _WORKER, SETTLE_TICKS, Setup, _init_worker, control, generated_goals
+
+
+def run_chain(s: Setup, seed: int, length: int = CHAIN_LENGTH) -> dict:
+    """The chain of ``seed`` on ``s`` (a setup with generated goals)."""
+    scene = s.bridge.reset(seed=int(seed))
+    chain = chains.sample_chain(chains.from_scene(scene), seed, length)
+    if chain is None:
+        return {'chain': seed, 'seed': seed, 'tasks': [], 'completed': 0, 'reason': 'no chain from this scene'}
+    for _ in range(SETTLE_TICKS):
+        s.bridge.step()
+    subtasks = []
+    for name in chain:
+        subtasks.append(control(s, name, generated_goals(s, tasks.get(name).instruction), s.steps))
+        if not subtasks[-1]['success']:
+            break
+    completed = sum(r['success'] for r in subtasks)
+    return {'chain': seed, 'seed': seed, 'tasks': chain, 'completed': completed,
+            'success': completed == len(chain), 'subtasks': subtasks}
+
+
+def record_chains(rows, total: int, out: Path, args, command: str) -> list:
+    """Each chain's row written (chains.jsonl) and printed as it comes, then chains.md and
+    chains.png; the rows."""
+    done = []
+    with (out / 'chains.jsonl').open('w') as f:
+        for i, row in enumerate(rows):
+            done.append(row)
+            f.write(json.dumps(row) + '\n')
+            f.flush()
+            print(f'{i + 1}/{total} chain {row["seed"]}: {" > ".join(row["tasks"])}: {row["completed"]} done',
+                  flush=True)
+    valid = [r for r in done if r['tasks']]
+    text = '\n'.join([f'`{command}`', '', *chain_tables({'taksie': valid}, args)]) + '\n' if valid else ''
+    (out / 'chains.md').write_text(text)
+    plot_chains({'taksie': valid}, out / 'chains.png')
+    print(text)
+    return done
+
+
+def _run_one(seed: int) -> dict:
+    started = time.monotonic()
+    row = run_chain(_WORKER['setup'], seed)
+    row['wall_s'] = round(time.monotonic() - started, 1)
+    return row
+
+
+def run(args, command: str) -> None:
+    """The chains of ``args`` (``--chains``, ``--chain-seed``) on ``--workers`` processes."""
+    seeds = chains.chain_seeds(args.chains, args.chain_seed)
+    args.out.mkdir(parents=True, exist_ok=True)
+    with multiprocessing.get_context('spawn').Pool(args.workers, initializer=_init_worker, initargs=(args,)) as pool:
+        record_chains(pool.imap(_run_one, seeds), len(seeds), args.out, args, command)
