@@ -56,9 +56,11 @@ def record_chains(rows, total: int, out: Path, args, command: str) -> list:
             print(f'{i + 1}/{total} chain {row["seed"]}: {" > ".join(row["tasks"])}: {row["completed"]} done',
                   flush=True)
     valid = [r for r in done if r['tasks']]
-    text = '\n'.join([f'`{command}`', '', *chain_tables({'taksie': valid}, args)]) + '\n' if valid else ''
+    # the row is TaKSIE's (with the paper's row beside) unless another generator made the subgoals
+    name = 'taksie' if Path(args.generator) == Path('checkpoints/generator') else Path(args.generator).name
+    text = '\n'.join([f'`{command}`', '', *chain_tables({name: valid}, args)]) + '\n' if valid else ''
     (out / 'chains.md').write_text(text)
-    plot_chains({'taksie': valid}, out / 'chains.png')
+    plot_chains({name: valid}, out / 'chains.png')
     print(text)
     return done
 
