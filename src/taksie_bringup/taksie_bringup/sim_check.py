@@ -2,7 +2,7 @@
 
     sim_check --demos bags/eval --goals keyframes --per-task 4 --workers 2
     sim_check --demos bags/sim --goals replay            # the demos' own action labels
-    sim_check --goals generated --chains 50               # evaluate's chains, TaKSIE's subgoals (sim_chains)
+    sim_check --goals generated --chains 50              # evaluate's chains, TaKSIE's subgoals (sim_chains)
 
 A developer's check, ROS-free and about 5x faster than `evaluate` (which runs the real node graph
 over DDS). Per demo: the sim bridge's core is arranged as the demo's scene; for the place tasks
