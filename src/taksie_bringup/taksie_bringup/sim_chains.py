@@ -14,7 +14,6 @@ graph's timing fields), --out/chains.md (success at 1..5 tasks in a row with 95 
 """
 from __future__ import annotations
 
-import json
 import multiprocessing
 import time
 from pathlib import Path
@@ -23,7 +22,7 @@ from taksie_common import chains, tasks
 
 from .evaluation_report import chain_tables, plot_chains
 from .methods import CHAIN_LENGTH
-from .sim_check import _WORKER, SETTLE_TICKS, Setup, _init_worker, control, generated_goals
+from .sim_check import _WORKER, SETTLE_TICKS, Setup, _init_worker, control, generated_goals, write_rows
 
 
 def run_chain(s: Setup, seed: int, length: int = CHAIN_LENGTH) -> dict:
@@ -47,14 +46,8 @@ def run_chain(s: Setup, seed: int, length: int = CHAIN_LENGTH) -> dict:
 def record_chains(rows, total: int, out: Path, args, command: str) -> list:
     """Each chain's row written (chains.jsonl) and printed as it comes, then chains.md and
     chains.png; the rows."""
-    done = []
-    with (out / 'chains.jsonl').open('w') as f:
-        for i, row in enumerate(rows):
-            done.append(row)
-            f.write(json.dumps(row) + '\n')
-            f.flush()
-            print(f'{i + 1}/{total} chain {row["seed"]}: {" > ".join(row["tasks"])}: {row["completed"]} done',
-                  flush=True)
+    done = write_rows(rows, total, out / 'chains.jsonl',
+                      lambda row: f'chain {row["seed"]}: {" > ".join(row["tasks"])}: {row["completed"]} done')
     valid = [r for r in done if r['tasks']]
     # the row is TaKSIE's (with the paper's row beside) unless another generator made the subgoals
     name = 'taksie' if Path(args.generator) == Path('checkpoints/generator') else Path(args.generator).name

@@ -269,19 +269,26 @@ def plot_categories(data: dict, path: Path) -> Path:
     return path
 
 
-def record(rows, total: int, out: Path, command: str) -> list:
-    """Each rollout's row written (results.jsonl) and printed as it comes, then the summary
-    (summary.json, summary.md, summary.png: the rates per category); the rows."""
+def write_rows(rows, total: int, path: Path, line) -> list:
+    """Each row appended to the JSON-lines file ``path`` and printed (``line(row)``) as it comes;
+    the rows."""
     done = []
-    with (out / 'results.jsonl').open('w') as f:
+    with path.open('w') as f:
         for i, row in enumerate(rows):
             done.append(row)
             f.write(json.dumps(row) + '\n')
             f.flush()
-            print(f'{i + 1}/{total} {row["task"]}: {"success" if row["success"] else "failure"} '
-                  f'in {row.get("steps")} steps{" (" + row["reflex"] + ")" if row.get("reflex") else ""}, '
-                  f'progress {row.get("progress", 0.0):.2f}, closest {row.get("closest_m", float("nan")):.3f} m',
-                  flush=True)
+            print(f'{i + 1}/{total} {line(row)}', flush=True)
+    return done
+
+
+def record(rows, total: int, out: Path, command: str) -> list:
+    """Each rollout's row written (results.jsonl) and printed as it comes, then the summary
+    (summary.json, summary.md, summary.png: the rates per category); the rows."""
+    done = write_rows(rows, total, out / 'results.jsonl', lambda row: (
+        f'{row["task"]}: {"success" if row["success"] else "failure"} '
+        f'in {row.get("steps")} steps{" (" + row["reflex"] + ")" if row.get("reflex") else ""}, '
+        f'progress {row.get("progress", 0.0):.2f}, closest {row.get("closest_m", float("nan")):.3f} m'))
     data, text = summary(done, command)
     (out / 'summary.json').write_text(json.dumps(data, indent=1) + '\n')
     (out / 'summary.md').write_text(text)
