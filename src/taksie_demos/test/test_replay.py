@@ -22,7 +22,7 @@ from sensor_msgs.msg import CompressedImage, Image
 from std_msgs.msg import String
 
 from taksie_common import contract, messages
-from taksie_common.bags import BagWriter
+from taksie_common.bags import BagWriter, qos_to_rosbags
 from taksie_common.contract import QosSpec, Reliability
 from taksie_demos import replay_core as core
 from taksie_demos.replay import ReplayNode
@@ -241,6 +241,8 @@ def test_unimportable_types_are_skipped(graph, tmp_path):
 # --- the executable as a process -------------------------------------------------------------
 
 def jpeg_bag(path, frames):
+    """A camera driver's bag: JPEG frames on its own topic, offered reliable as a driver with
+    default QoS does (best effort would let a loaded CI machine drop a frame)."""
     from io import BytesIO
 
     from PIL import Image as PILImage
@@ -249,7 +251,8 @@ def jpeg_bag(path, frames):
     Header, Stamp = ts.types['std_msgs/msg/Header'], ts.types['builtin_interfaces/msg/Time']
     with Writer(path, version=9, storage_plugin=StoragePlugin.MCAP) as w:
         conn = w.add_connection('/rs/color/image_raw/compressed',
-                                'sensor_msgs/msg/CompressedImage', typestore=ts)
+                                'sensor_msgs/msg/CompressedImage', typestore=ts,
+                                offered_qos_profiles=[qos_to_rosbags(contract.RELIABLE_10)])
         for i, rgb in enumerate(frames):
             t = T0 + i * 50 * MS
             out = BytesIO()
@@ -271,7 +274,7 @@ def test_replay_executable_plays_a_foreign_bag_after_remap(tmp_path):
     executor.add_node(node)
     got = []
     node.create_subscription(CompressedImage, '/camera/color/image_raw/compressed', got.append,
-                             QoSProfile(depth=50, reliability=ReliabilityPolicy.BEST_EFFORT))
+                             QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE))
     proc = subprocess.Popen(
         [str(executable('taksie_demos', 'replay')), str(tmp_path / 'rs'), '--delay', '5',
          '--remap', '/rs/color/image_raw/compressed:=/camera/color/image_raw/compressed'],
@@ -291,6 +294,7 @@ def test_replay_executable_plays_a_foreign_bag_after_remap(tmp_path):
         executor.shutdown()
         node.destroy_node()
         rclpy.shutdown(context=ctx)
+    assert 'reliable' in out.splitlines()[0], out  # the QoS the bag recorded, not the default
     assert len(got) == len(frames), out
     for msg, rgb in zip(got, frames):
         assert np.abs(messages.compressed_to_rgb(msg).astype(int) - rgb).mean() < 4
