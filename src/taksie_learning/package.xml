@@ -9,6 +9,7 @@
 
   <exec_depend>taksie_common</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-scipy</exec_depend>
   <!-- torch, torchvision, safetensors, statsmodels, matplotlib, tqdm come from PyPI (requirements.txt). -->
 
   <test_depend>python3-pytest</test_depend>

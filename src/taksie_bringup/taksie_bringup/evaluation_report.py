@@ -1,6 +1,7 @@
 """The report of `evaluate`: the paper's tables (single tasks per method, per task category and per
 task; chains as success of 1..5 tasks in a row and the average length) with 95 % intervals and the
-paper's numbers beside, the chain plot, and the machine-readable comparison (`comparison.json`)."""
+paper's numbers beside, each method paired with TaKSIE on the same starts, the chain plot, and the
+machine-readable comparison (`comparison.json`)."""
 from __future__ import annotations
 
 from pathlib import Path
@@ -8,7 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from taksie_common import tasks
-from taksie_common.report import rate_cell, table, wilson
+from taksie_common.report import mcnemar, rate_cell, table, wilson
 
 from .methods import CHAIN_LENGTH, METHODS
 
@@ -100,11 +101,32 @@ def chain_tables(chain_results: dict, args) -> list:
     return lines
 
 
+def paired_table(results: dict, chain_results: dict, reference: str = 'taksie') -> str:
+    """Every other method against ``reference`` on the starts both ran: single tasks by task and
+    seed, chains by seed on their first task; how many both or only one of them completed, and the
+    exact McNemar p-value ('' when no method shares starts with the reference)."""
+    rows = []
+    for kind, runs, key, won in (('single tasks', results, lambda r: (r['task'], r['seed']), lambda r: r['success']),
+                                 ('chains, first task', chain_results, lambda r: r['chain'],
+                                  lambda r: r['completed'] >= 1)):
+        ours = {key(r): bool(won(r)) for r in runs.get(reference, [])}
+        for name, other in runs.items():
+            theirs = {key(r): bool(won(r)) for r in other if key(r) in ours}
+            if name == reference or not theirs:
+                continue
+            pairs = [(ours[k], v) for k, v in theirs.items()]
+            only_ref, only_other = sum(a and not b for a, b in pairs), sum(b and not a for a, b in pairs)
+            rows.append([name, kind, len(pairs), sum(a and b for a, b in pairs), only_ref, only_other,
+                         f'{mcnemar(only_ref, only_other):.3f}'])
+    return table(['method', 'paired on', 'starts', 'both', f'only {reference}', 'only the method',
+                  'exact McNemar p'], rows) if rows else ''
+
+
 def report(results: dict, args, chain_results: dict | None = None, reruns: dict | None = None) -> str:
     """The markdown report: single tasks per method, per task category and per task, then chains
     (the paper's layout: success of 1..5 tasks in a row and the average length), each with 95 %
-    Wilson intervals and the paper's numbers beside, then how the rollouts ran
-    (:func:`validity_table`)."""
+    Wilson intervals and the paper's numbers beside, each method paired with TaKSIE
+    (:func:`paired_table`), then how the rollouts ran (:func:`validity_table`)."""
     lines = []
     shown = {name: rows for name, rows in results.items() if rows}
     if shown:
@@ -114,6 +136,9 @@ def report(results: dict, args, chain_results: dict | None = None, reruns: dict 
         if lines:
             lines.append('')
         lines += chain_tables(chain_results, args)
+    paired = paired_table(shown, chain_results)
+    if paired:
+        lines += ['', 'Each method against TaKSIE on the same starts:', '', paired.rstrip('\n')]
     if lines:
         lines += ['', 'How the rollouts ran (each rollout\'s last try; a rollout whose policy commands fell below '
                   '90 % of 15 Hz is rerun, up to 3 tries):', '',

@@ -35,10 +35,11 @@ def test_the_shipped_graph_runs_the_evaluator_as_evaluates_taksie():
 def test_report_counts_successes_per_method_and_task():
     class Args:
         steps, demos = 360, 'bags/eval'
-    rows = {'taksie': [{'task': 'open_drawer', 'success': True},
-                       {'task': 'open_drawer', 'success': False, 'reflex': 'cartesian_reflex'},
-                       {'task': 'turn_on_led', 'success': True}],
-            'gt_final': [{'task': 'open_drawer', 'success': False}, {'task': 'turn_on_led', 'success': False}]}
+    rows = {'taksie': [{'task': 'open_drawer', 'seed': 1, 'success': True},
+                       {'task': 'open_drawer', 'seed': 2, 'success': False, 'reflex': 'cartesian_reflex'},
+                       {'task': 'turn_on_led', 'seed': 3, 'success': True}],
+            'gt_final': [{'task': 'open_drawer', 'seed': 1, 'success': False},
+                         {'task': 'turn_on_led', 'seed': 3, 'success': False}]}
     text = report(rows, Args)
     assert '| taksie (' in text and '66.7 %' in text and '| 3 | 1 |' in text and '| 2 | 0 |' in text
     assert '| open_drawer | 1/2 | 0/1 |' in text and '| turn_on_led | 1/1 | 0/1 |' in text
@@ -62,10 +63,11 @@ def test_chain_report_counts_tasks_in_a_row_and_average_length(tmp_path):
 def test_report_has_a_row_per_task_category_and_the_papers_figures_beside():
     class Args:
         steps, demos = 360, 'bags/eval'
-    rows = {'taksie': [{'task': 'lift_red_block_table', 'success': True}, {'task': 'lift_blue_block_slider', 'success': False},
-                       {'task': 'turn_on_led', 'success': True}],
-            'lcbc': [{'task': 'lift_red_block_table', 'success': False}],
-            'no_progress': [{'task': 'turn_on_led', 'success': True}]}
+    rows = {'taksie': [{'task': 'lift_red_block_table', 'seed': 1, 'success': True},
+                       {'task': 'lift_blue_block_slider', 'seed': 2, 'success': False},
+                       {'task': 'turn_on_led', 'seed': 3, 'success': True}],
+            'lcbc': [{'task': 'lift_red_block_table', 'seed': 1, 'success': False}],
+            'no_progress': [{'task': 'turn_on_led', 'seed': 3, 'success': True}]}
     chains = {'fixed20': [{'chain': 1, 'completed': 2}]}
     text = report(rows, Args, chains)
     # both lifts in one category row; lcbc ran no led task
@@ -75,6 +77,22 @@ def test_report_has_a_row_per_task_category_and_the_papers_figures_beside():
     ablation = next(line for line in text.splitlines() if line.startswith('| no_progress ('))
     assert ablation.endswith('| 0 | - |')  # the paper gives the ablation no single-task figure
     assert '| fixed20 | SuSIE (fixed interval) | 87.7 % |' in text
+
+
+def test_each_method_is_paired_with_taksie_on_the_starts_both_ran():
+    class Args:
+        steps, demos = 360, 'bags/eval'
+    single = {'taksie': [{'task': 'open_drawer', 'seed': s, 'success': s < 9} for s in range(10)],
+              'gt_final': [{'task': 'open_drawer', 'seed': s, 'success': s == 9} for s in range(10)]
+              + [{'task': 'open_drawer', 'seed': 99, 'success': True}],  # taksie did not run it
+              'lcbc': [{'task': 'turn_on_led', 'seed': 1, 'success': True}]}  # no start in common
+    chains = {'taksie': [{'chain': c, 'completed': 2 * (c % 2)} for c in range(6)],
+              'fixed20': [{'chain': c, 'completed': 1} for c in range(6)]}
+    text = report(single, Args, chains)
+    # 9 starts only taksie completes, 1 only gt_final: two-sided exact p = 2 * 11 / 2**10
+    assert '| gt_final | single tasks | 10 | 0 | 9 | 1 | 0.021 |' in text
+    assert '| fixed20 | chains, first task | 6 | 3 | 0 | 3 | 0.250 |' in text
+    assert '| lcbc |' not in text.split('against TaKSIE')[1].split('How the rollouts ran')[0]
 
 
 def test_the_comparison_summary_counts_single_tasks_and_chains_per_method():

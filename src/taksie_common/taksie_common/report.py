@@ -1,8 +1,9 @@
 """Report helpers every benchmark and evaluation shares, ROS-free: 95 % intervals (Wilson for
-rates, normal for means) and markdown tables."""
+rates, normal for means), the exact McNemar test for paired outcomes and markdown tables."""
 from __future__ import annotations
 
 import numpy as np
+from scipy.stats import binomtest
 
 Z95 = 1.96
 
@@ -15,6 +16,13 @@ def wilson(k: int, n: int) -> tuple[float, float]:
     centre = (p + Z95 * Z95 / (2 * n)) / (1 + Z95 * Z95 / n)
     half = Z95 * np.sqrt(p * (1 - p) / n + Z95 * Z95 / (4 * n * n)) / (1 + Z95 * Z95 / n)
     return (max(0.0, centre - half), min(1.0, centre + half))
+
+
+def mcnemar(only_a: int, only_b: int) -> float:
+    """Two-sided exact McNemar p-value of paired binary outcomes: ``only_a`` pairs where only the
+    first succeeded, ``only_b`` where only the second did (pairs that agree carry no evidence)."""
+    n = only_a + only_b
+    return 1.0 if n == 0 else float(binomtest(min(only_a, only_b), n, 0.5).pvalue)
 
 
 def rate_cell(k: int, n: int) -> str:

@@ -1,9 +1,9 @@
-"""The shared report helpers: Wilson intervals and markdown tables."""
+"""The shared report helpers: Wilson intervals, the exact McNemar test and markdown tables."""
 import math
 
 import pytest
 
-from taksie_common.report import mean_ci, rate_cell, table, wilson
+from taksie_common.report import mcnemar, mean_ci, rate_cell, table, wilson
 
 
 def test_wilson_interval():
@@ -23,3 +23,10 @@ def test_mean_interval():
     assert ci['mean'] == 2.5 and ci['n'] == 4
     assert ci['ci95'] == pytest.approx(1.96 * 1.2910 / 2, abs=1e-3)
     assert math.isnan(mean_ci([1.0])['ci95'])
+
+
+def test_exact_mcnemar_counts_only_the_pairs_that_disagree():
+    assert mcnemar(10, 0) == pytest.approx(2 / 2**10)  # ten of ten discordant pairs one way
+    assert mcnemar(0, 10) == mcnemar(10, 0)
+    assert mcnemar(8, 1) == pytest.approx(2 * (1 + 9) / 2**9)
+    assert mcnemar(3, 3) == 1.0 and mcnemar(0, 0) == 1.0
