@@ -147,4 +147,4 @@ def test_sim_check_runs_evaluates_chains_in_one_process(tmp_path):
     assert '| taksie | 2 |' in (out / 'chains.md').read_text()
     assert (out / 'chains.png').read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
     bad = ros2run('taksie_bringup', 'sim_check', '--goals', 'keyframes', '--chains', '2')
-    assert bad.returncode == 2 and '--chains needs --goals generated' in bad.stderr
+    assert bad.returncode == 2 and '--chains needs --goals generated or operator' in bad.stderr

@@ -7,6 +7,10 @@ first failure ending the chain. The subgoals are TaKSIE's own (`--goals generate
 generator's planner on each task's instruction, advanced by the progress evaluator), the policy
 steps as the node does (`sim_check.control`). Deterministic, so a change to the policy or the
 generator is judged on chains in minutes; the comparison itself runs through the node graph.
+With `--goals operator` the scripted demonstrator (`taksie_demos.operator`, steady style) does
+each task instead, planned from the scene as the task before left it, with Servo twists as its
+teleop sends them: what a demonstrator completes of the same chains, the ceiling for a policy
+trained on its demos.
 
 Writes --out/chains.jsonl (one line per chain, the rows of `evaluate`'s chains.jsonl without the
 graph's timing fields), --out/chains.md (success at 1..5 tasks in a row with 95 % intervals) and
@@ -18,15 +22,61 @@ import multiprocessing
 import time
 from pathlib import Path
 
+import numpy as np
+
 from taksie_common import chains, tasks
+from taksie_common.contract import CONTROL_RATE
+from taksie_demos.operator import Operator, Style
+from taksie_demos.skills import Infeasible
+from taksie_sim_bridge.core import CommandRejected
 
 from .evaluation_report import chain_tables, plot_chains
 from .methods import CHAIN_LENGTH
 from .sim_check import _WORKER, SETTLE_TICKS, Setup, _init_worker, control, generated_goals, write_rows
 
 
+def operate(s: Setup, task: str, seed: int) -> dict:
+    """``task`` by the scripted demonstrator from the scene as it stands, for at most ``s.steps``
+    control steps; it ends holding where the arm is, as a demonstrator lets go of the mouse."""
+    bridge = s.bridge
+    ticks = round(bridge.config.physics_rate / CONTROL_RATE)
+    bridge.set_task(task)
+    task_def, scene0 = tasks.get(task), bridge.scene_state()
+    rng = np.random.default_rng(seed)
+    try:
+        op = Operator(task, scene0, rng, Style.sample(rng, 'steady'))
+        if task_def.starts_holding:  # the lift before it put the block in the hand
+            op.skip_prelude()
+    except (Infeasible, ValueError):
+        return {'task': task, 'category': task_def.category, 'success': False, 'steps': 0, 'progress': 0.0,
+                'reflex': None, 'reason': 'the operator cannot plan it from this scene'}
+    progress, t = 0.0, 0
+    for t in range(1, s.steps + 1):
+        pos, quat = bridge.tcp_pose()
+        cmd = op.update(pos, quat, bridge.world.gripper_width(), bridge.time)
+        if cmd.done:
+            break
+        try:
+            bridge.command_gripper(cmd.gripper)
+            if cmd.enable:
+                bridge.command_twist(cmd.linear, cmd.angular, 'base', bridge.time)
+        except CommandRejected:  # a reflex stopped the arm
+            break
+        for _ in range(ticks):
+            bridge.step()
+        progress = max(progress, task_def.progress(scene0, bridge.scene_state()))
+        if progress >= 1.0:
+            break
+    if not bridge.errors:
+        bridge.command_pose(*bridge.tcp_pose(), 'base')
+        for _ in range(ticks):
+            bridge.step()
+    return {'task': task, 'category': task_def.category, 'success': progress >= 1.0, 'steps': t,
+            'progress': round(progress, 3), 'reflex': bridge.errors[0] if bridge.errors else None}
+
+
 def run_chain(s: Setup, seed: int, length: int = CHAIN_LENGTH) -> dict:
-    """The chain of ``seed`` on ``s`` (a setup with generated goals)."""
+    """The chain of ``seed`` on ``s`` (a setup with generated goals, or the operator's)."""
     scene = s.bridge.reset(seed=int(seed))
     chain = chains.sample_chain(chains.from_scene(scene), seed, length)
     if chain is None:
@@ -35,7 +85,8 @@ def run_chain(s: Setup, seed: int, length: int = CHAIN_LENGTH) -> dict:
         s.bridge.step()
     subtasks = []
     for name in chain:
-        subtasks.append(control(s, name, generated_goals(s, tasks.get(name).instruction), s.steps))
+        subtasks.append(operate(s, name, seed) if s.goals == 'operator' else
+                        control(s, name, generated_goals(s, tasks.get(name).instruction), s.steps))
         if not subtasks[-1]['success']:
             break
     completed = sum(r['success'] for r in subtasks)
@@ -50,7 +101,8 @@ def record_chains(rows, total: int, out: Path, args, command: str) -> list:
                       lambda row: f'chain {row["seed"]}: {" > ".join(row["tasks"])}: {row["completed"]} done')
     valid = [r for r in done if r['tasks']]
     # the row is TaKSIE's (with the paper's row beside) unless another generator made the subgoals
-    name = 'taksie' if Path(args.generator) == Path('checkpoints/generator') else Path(args.generator).name
+    name = ('operator' if args.goals == 'operator' else
+            'taksie' if Path(args.generator) == Path('checkpoints/generator') else Path(args.generator).name)
     text = '\n'.join([f'`{command}`', '', *chain_tables({name: valid}, args)]) + '\n' if valid else ''
     (out / 'chains.md').write_text(text)
     plot_chains({name: valid}, out / 'chains.png')

@@ -3,6 +3,7 @@
     sim_check --demos bags/eval --goals keyframes --per-task 4 --workers 2
     sim_check --demos bags/sim --goals replay            # the demos' own action labels
     sim_check --goals generated --chains 50              # evaluate's chains, TaKSIE's subgoals (sim_chains)
+    sim_check --goals operator --chains 50               # the same chains by the scripted demonstrator
 
 A developer's check, ROS-free and about 5x faster than `evaluate` (which runs the real node graph
 over DDS). Per demo: the sim bridge's core is arranged as the demo's scene; for the place tasks
@@ -314,7 +315,7 @@ def _init_worker(args) -> None:
     planner = make_planner(args, encoder) if args.goals == 'generated' else None
     safety = SafetyConfig(max_step=args.max_step)
     policy = None
-    if args.goals != 'replay':
+    if args.goals not in ('replay', 'operator'):
         runner = PolicyRunner(load_policy(args.policy), execution=args.execution, horizon=args.horizon,
                               samples=args.samples, gripper_samples=args.gripper_samples, noise=args.noise)
         policy = PolicyStep(runner, safety, chain=args.integrate)
@@ -364,7 +365,8 @@ def choose(eps: list, wanted: set, per_task: int) -> list:
 def parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     ap.add_argument('--demos', type=Path, default=Path('bags/eval'))
-    ap.add_argument('--goals', choices=('keyframes', 'final', 'replay', 'generated'), default='final')
+    ap.add_argument('--goals', choices=('keyframes', 'final', 'replay', 'generated', 'operator'), default='final',
+                    help='operator: the scripted demonstrator instead of the policy (chains only)')
     ap.add_argument('--policy', type=Path, default=Path('checkpoints/policy'))
     ap.add_argument('--encoder', type=Path, default=Path('checkpoints/representation'))
     ap.add_argument('--generator', type=Path, default=Path('checkpoints/generator'),
@@ -438,8 +440,10 @@ def main(argv=None) -> int:
         ap.exit(2, 'sim_check: error: --command-delay must lie in [0, one control step of physics ticks)\n')
     if args.interval < 1:
         ap.exit(2, 'sim_check: error: --interval must be at least 1\n')
-    if args.chains < 0 or (args.chains and args.goals != 'generated'):
-        ap.exit(2, 'sim_check: error: --chains needs --goals generated and must be >= 0\n')
+    if args.chains < 0 or (args.chains and args.goals not in ('generated', 'operator')):
+        ap.exit(2, 'sim_check: error: --chains needs --goals generated or operator and must be >= 0\n')
+    if args.goals == 'operator' and not args.chains:
+        ap.exit(2, 'sim_check: error: --goals operator runs chains: give --chains N\n')
     args.lam, args.delta = evaluator_settings(args.goals, args.lam, args.delta)
     try:
         EvaluatorConfig(delta=args.delta, lam=args.lam)
@@ -447,7 +451,7 @@ def main(argv=None) -> int:
         ap.exit(2, f'sim_check: error: {err}\n')
     try:
         eps = [] if args.chains else episodes.load_all(args.demos, log=lambda m: print(m, file=sys.stderr))
-        if args.goals != 'replay' and load_policy(args.policy).config.goal != 'image':
+        if args.goals not in ('replay', 'operator') and load_policy(args.policy).config.goal != 'image':
             ap.exit(2, f'sim_check: error: {args.policy} is not goal-image conditioned\n')
         if args.goals in ('keyframes', 'generated'):
             encoder = representation.load_encoder(args.encoder)

@@ -181,6 +181,12 @@ class Operator:
     def waypoint(self) -> skills.Waypoint | None:
         return None if self.done else self.waypoints[self.index]
 
+    def skip_prelude(self) -> None:
+        """Start at the demonstration proper: its set-up holds already (a place task in a chain,
+        right after the lift that put the block in the hand)."""
+        while self.phase == 'prelude':
+            self._advance()
+
     # --- planning variety ----------------------------------------------------------------------
 
     def _vary(self, plan: list, rng) -> list:

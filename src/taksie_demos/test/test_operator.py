@@ -299,6 +299,17 @@ def test_only_the_place_tasks_have_a_prelude(bridge):
                           Command)
 
 
+def test_a_place_task_whose_block_is_held_already_skips_its_prelude(bridge):
+    rng = np.random.default_rng(11)
+    start = arrange('place_in_slider', bridge.reset(seed=11), rng)
+    op = Operator('place_in_slider', start, rng, Style.sample(rng, 'steady'))
+    grasp = sum(wp.prelude for wp in op.waypoints)
+    op.skip_prelude()
+    assert grasp > 0 and op.index == grasp and op.phase == 'demo' and not op.waypoint.prelude
+    op.skip_prelude()  # nothing left to skip
+    assert op.index == grasp
+
+
 def test_generate_resumes_a_stopped_run_without_remaking_its_demos(tmp_path):
     """A stopped run's records are kept; rerun, nothing is made twice and the unfinished episode goes."""
     import json
