@@ -148,3 +148,17 @@ def test_sim_check_runs_evaluates_chains_in_one_process(tmp_path):
     assert (out / 'chains.png').read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
     bad = ros2run('taksie_bringup', 'sim_check', '--goals', 'keyframes', '--chains', '2')
     assert bad.returncode == 2 and '--chains needs --goals generated or operator' in bad.stderr
+
+
+def test_sim_check_has_the_scripted_demonstrator_do_the_same_chains(tmp_path):
+    """`--goals operator --chains N`: the demonstrator plans each task from the scene as it stands;
+    it pushes the pink block left in the first chain's random scene."""
+    out = tmp_path / 'operator'
+    run = ros2run('taksie_bringup', 'sim_check', '--goals', 'operator', '--chains', '1', '--out', out)
+    assert run.returncode == 0, run.stderr[-2000:]
+    [row] = [json.loads(line) for line in (out / 'chains.jsonl').read_text().splitlines()]
+    assert row['seed'] == chain_seeds(1, 0)[0] and row['tasks'][0] == 'push_pink_block_left'
+    assert row['subtasks'][0]['success'] and row['completed'] == sum(t['success'] for t in row['subtasks'])
+    assert '| operator | 1 |' in (out / 'chains.md').read_text()
+    bad = ros2run('taksie_bringup', 'sim_check', '--goals', 'operator')
+    assert bad.returncode == 2 and 'give --chains N' in bad.stderr

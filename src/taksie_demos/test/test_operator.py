@@ -310,6 +310,14 @@ def test_a_place_task_whose_block_is_held_already_skips_its_prelude(bridge):
     assert op.index == grasp
 
 
+def test_a_place_with_no_free_block_on_the_desk_is_infeasible_not_an_index_error(bridge):
+    scene = bridge.reset(seed=11)
+    for b in scene.blocks.values():
+        b.contacts = frozenset({'robot'})  # each one in the hand: none lies free on the desk top
+    with pytest.raises(ValueError, match='no graspable block'):
+        skills.plan('place_in_slider', scene, np.random.default_rng(0))
+
+
 def test_generate_resumes_a_stopped_run_without_remaking_its_demos(tmp_path):
     """A stopped run's records are kept; rerun, nothing is made twice and the unfinished episode goes."""
     import json

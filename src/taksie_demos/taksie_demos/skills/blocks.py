@@ -137,7 +137,10 @@ def _set_down_yaw(state: SceneState, spot: np.ndarray, z: float, yaws, width: fl
 
 def place(rng, state: SceneState, surface: str) -> list:
     """Prelude: grasp a free block from the desk top and lift it; then carry and set it down."""
-    name = nearest(state, graspable_on_table(state))[0]
+    free = graspable_on_table(state)
+    if not free:
+        raise ValueError('no graspable block on the desk top to place')
+    name = nearest(state, free)[0]
     block = state.blocks[name]
     width = uniform(rng, 0.065, 0.08)
     if surface == 'slider':
