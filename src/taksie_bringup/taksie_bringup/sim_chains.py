@@ -32,7 +32,8 @@ from taksie_sim_bridge.core import CommandRejected
 
 from .evaluation_report import chain_tables, plot_chains
 from .methods import CHAIN_LENGTH
-from .sim_check import _WORKER, SETTLE_TICKS, Setup, _init_worker, control, generated_goals, write_rows
+from .sim_check import (_WORKER, SETTLE_TICKS, Setup, _init_worker, control, generated_goals, operator_step,
+                        write_rows)
 
 
 def operate(s: Setup, task: str, seed: int) -> dict:
@@ -52,18 +53,11 @@ def operate(s: Setup, task: str, seed: int) -> dict:
                 'reflex': None, 'reason': 'the operator cannot plan it from this scene'}
     progress, t = 0.0, 0
     for t in range(1, s.steps + 1):
-        pos, quat = bridge.tcp_pose()
-        cmd = op.update(pos, quat, bridge.world.gripper_width(), bridge.time)
-        if cmd.done:
-            break
         try:
-            bridge.command_gripper(cmd.gripper)
-            if cmd.enable:
-                bridge.command_twist(cmd.linear, cmd.angular, 'base', bridge.time)
+            if not operator_step(bridge, op, ticks):
+                break
         except CommandRejected:  # a reflex stopped the arm
             break
-        for _ in range(ticks):
-            bridge.step()
         progress = max(progress, task_def.progress(scene0, bridge.scene_state()))
         if progress >= 1.0:
             break

@@ -80,19 +80,27 @@ class Setup:
     # graph's inference and delivery time); the previous command stays in force meanwhile
 
 
+def operator_step(bridge: Bridge, operator: Operator, ticks: int) -> bool:
+    """One control step of the scripted operator, with Servo twists as its teleop sends them;
+    False once it is done. A reflex makes the bridge refuse the command (CommandRejected)."""
+    pos, quat = bridge.tcp_pose()
+    cmd = operator.update(pos, quat, bridge.world.gripper_width(), bridge.time)
+    if cmd.done:
+        return False
+    bridge.command_gripper(cmd.gripper)
+    if cmd.enable:
+        bridge.command_twist(cmd.linear, cmd.angular, 'base', bridge.time)
+    for _ in range(ticks):
+        bridge.step()
+    return True
+
+
 def run_prelude(bridge: Bridge, operator: Operator, ticks: int) -> bool:
-    """The operator's unrecorded set-up (the place tasks' grasp), with Servo twists as its teleop
-    sends them; True once its demonstration proper begins."""
+    """The operator's unrecorded set-up (the place tasks' grasp); True once its demonstration
+    proper begins."""
     for _ in range(PRELUDE_STEPS):
-        if operator.phase != 'prelude':
-            return True
-        pos, quat = bridge.tcp_pose()
-        cmd = operator.update(pos, quat, bridge.world.gripper_width(), bridge.time)
-        bridge.command_gripper(cmd.gripper)
-        if cmd.enable:
-            bridge.command_twist(cmd.linear, cmd.angular, 'base', bridge.time)
-        for _ in range(ticks):
-            bridge.step()
+        if operator.phase != 'prelude' or not operator_step(bridge, operator, ticks):
+            break
     return operator.phase != 'prelude'
 
 
