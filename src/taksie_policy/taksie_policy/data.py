@@ -5,7 +5,9 @@ final gripper command (docs/algorithm.md: "the final state repeated k_delta time
 to stop at its goal. A sample is a start frame `i`, a window `k` in [k_min, k_max], the goal frame
 `min(i + k, T' - 1)` of the extended episode (length T') or, for a share `final_share` of the
 samples, its final frame, and the action chunk `a[i : i + chunk]`, padded past the end with the
-holding action.
+holding action. A share `first_share` of the samples starts at the demo's first frame: every
+rollout starts there, from rest, and its first chunk runs open-loop, while uniform starts give a
+demo's first frame one draw in its length.
 """
 from __future__ import annotations
 
@@ -30,10 +32,15 @@ class WindowConfig:
     # Share of windows whose goal is the demo's final frame, however far: the final-goal case
     # (gt_final, and a subgoal far ahead) is then in the training distribution.
     final_share: float = 0.25
+    # Share of windows that start at the demo's first frame. With uniform starts the policy rarely
+    # saw a hand half open at a start (a fifth of the near starts): it took the width for a block
+    # held and closed the hand at once (docs/policy_rounds.md, twentieth round).
+    first_share: float = 0.0
 
     def __post_init__(self) -> None:
-        if not 0.0 <= self.final_share <= 1.0:
-            raise ValueError(f'final_share: must lie in [0, 1], got {self.final_share}')
+        for name in ('final_share', 'first_share'):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ValueError(f'{name}: must lie in [0, 1], got {getattr(self, name)}')
         if not 1 <= self.k_min <= self.k_max:
             raise ValueError(f'k_min, k_max: need 1 <= k_min <= k_max, got {self.k_min}, {self.k_max}')
         if self.k_delta < 0:
@@ -106,6 +113,10 @@ def sample_windows(lengths: list[int], n: int, cfg: WindowConfig, rng: np.random
     k = rng.integers(cfg.k_min, cfg.k_max + 1, size=n)
     goal = np.minimum(start + k, lengths[ep] - 1)
     final = rng.random(n) < cfg.final_share
+    if cfg.first_share:  # drawn last, so that a share of 0 leaves earlier runs' windows as they were
+        first = rng.random(n) < cfg.first_share
+        start[first] = 0
+        goal[first] = np.minimum(k[first], lengths[ep][first] - 1)
     goal[final] = lengths[ep][final] - 1
     return np.stack([ep, start, goal], axis=1)
 

@@ -291,6 +291,9 @@ def main(argv=None) -> int:
     ap.add_argument('--k-delta', type=int, default=WindowConfig.k_delta)
     ap.add_argument('--final-share', type=float, default=WindowConfig.final_share,
                     help='share of windows whose goal is the demo\'s final frame (default %(default)s)')
+    ap.add_argument('--first-share', type=float, default=WindowConfig.first_share,
+                    help='share of windows that start at the demo\'s first frame, where every rollout starts '
+                         '(default %(default)s)')
     ap.add_argument('--val-every', type=int, default=TrainConfig.val_every)
     ap.add_argument('--checkpoint-every', type=int, default=TrainConfig.checkpoint_every)
     ap.add_argument('--device', choices=DEVICES, default='auto', help='where to train (auto: CUDA if present)')
@@ -315,7 +318,7 @@ def main(argv=None) -> int:
                             wrist_size=args.wrist, chunk=args.chunk, objective=args.objective,
                             control_rate=args.rate)
         window = WindowConfig(k_min=args.k_min, k_max=args.k_max, k_delta=args.k_delta, chunk=pcfg.chunk,
-                              final_share=args.final_share)
+                              final_share=args.final_share, first_share=args.first_share)
         device = resolve_device(args.device)
         if args.init is not None:
             initial_policy(args.init, pcfg)  # before the minutes of loading the bags

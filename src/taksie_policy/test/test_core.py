@@ -104,6 +104,21 @@ def test_a_share_of_windows_aims_at_the_final_frame_however_far():
     assert (rows[final, 2] - rows[final, 1]).max() > 100  # far beyond k_max
 
 
+def test_a_share_of_windows_starts_where_every_rollout_starts():
+    plain = WindowConfig(k_min=8, k_max=20, final_share=0.25)
+    cfg = WindowConfig(k_min=8, k_max=20, final_share=0.25, first_share=0.2)
+    rows = sample_windows([200, 300], 4000, cfg, np.random.default_rng(0))
+    first = rows[:, 1] == 0
+    assert 0.17 < first.mean() < 0.25  # uniform starts alone: 1 in 200-300
+    k = rows[first, 2] - rows[first, 1]
+    assert ((8 <= k) & (k <= 20) | (rows[first, 2] == np.array([199, 299])[rows[first, 0]])).all()
+    # drawn after everything else: the other windows are those a run without the share draws
+    before = sample_windows([200, 300], 4000, plain, np.random.default_rng(0))
+    assert np.array_equal(rows[~first], before[~first])
+    with pytest.raises(ValueError, match='first_share'):
+        WindowConfig(first_share=-0.1)
+
+
 def test_observation_and_goal_get_the_same_augmentation():
     x = torch.rand(4, 3, 16, 16)
     a, b = augment(x, x.clone(), torch.Generator().manual_seed(0))
