@@ -32,9 +32,10 @@ class WindowConfig:
     # Share of windows whose goal is the demo's final frame, however far: the final-goal case
     # (gt_final, and a subgoal far ahead) is then in the training distribution.
     final_share: float = 0.25
-    # Share of windows that start at the demo's first frame. With uniform starts the policy rarely
-    # saw a hand half open at a start (a fifth of the near starts): it took the width for a block
-    # held and closed the hand at once (docs/policy_rounds.md, twentieth round).
+    # Share of windows that start at the demo's first frame, where every rollout starts (from rest,
+    # its first chunk open-loop); uniform starts draw it once in a demo's length. 0.1 in the recipe:
+    # keyframe goals 102 of 135 against 94 for the same fine-tune without (docs/policy_rounds.md,
+    # twentieth round). 0 by default, so that earlier recipes draw the windows they drew.
     first_share: float = 0.0
 
     def __post_init__(self) -> None:
