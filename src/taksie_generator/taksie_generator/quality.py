@@ -27,6 +27,7 @@ import numpy as np
 import torch
 from PIL import Image, ImageDraw
 
+from taksie_common import tasks as task_table
 from taksie_common.report import mean_ci, table
 from taksie_learning import episodes, representation, subgoals
 from taksie_learning.checkpoint import CheckpointError
@@ -121,10 +122,10 @@ def main(argv=None) -> int:
         made[f'fixed interval {args.interval} (SuSIE-style)'] = generate(
             baseline, data, fixed_pairs, text, sampling)
     truth_emb = encoder.embed(truth)
-    rows = {}
-    for name, images in made.items():
-        rows[name] = {'m_distance': mean_ci(cosine_distance(encoder.embed(images), truth_emb)),
-                      'psnr_db': mean_ci(psnr(images, truth))}
+    distances = {name: cosine_distance(encoder.embed(images), truth_emb) for name, images in made.items()}
+    rows = {name: {'m_distance': mean_ci(distances[name]), 'psnr_db': mean_ci(psnr(images, truth))}
+            for name, images in made.items()}
+    tasks = [held_out[p.episode].metadata.get('task', held_out[p.episode].instruction) for p in pairs]
     latency = subgoal_latency(SubgoalPlanner(model, encoder, text, sampling), held_out[0])
     lr, lr_images = left_right(model, encoder, text, held_out, sampling)
 
@@ -132,16 +133,30 @@ def main(argv=None) -> int:
     result = {'held_out_demos': len(held_out), 'pairs': len(pairs), 'steps': args.steps,
               'text_scale': args.text_scale, 'image_scale': args.image_scale,
               'generator': str(args.generator), 'baseline': str(args.baseline) if args.baseline else None,
-              'methods': rows, 'latency': latency, 'left_right': lr}
+              'methods': rows, 'by_category': by_category(distances, [category(t) for t in tasks]),
+              'latency': latency, 'left_right': lr}
     (args.out / 'quality.json').write_text(json.dumps(result, indent=1) + '\n')
     lines = report_lines(result)
     (args.out / 'quality.md').write_text('\n'.join(lines) + '\n')
-    tasks = [held_out[p.episode].metadata.get('task', held_out[p.episode].instruction) for p in pairs]
     Image.fromarray(grid(current, made, truth, tasks)).save(args.out / 'grid.png')
     Image.fromarray(np.concatenate([np.concatenate(r, axis=1) for r in lr_images], axis=0)).save(
         args.out / 'left_right.png')
     print('\n'.join(lines))
     return 0
+
+
+def category(task: str) -> str:
+    """The task table's category of ``task``, or 'other' for an instruction outside it."""
+    try:
+        return task_table.get(task).category
+    except task_table.UnknownTaskError:
+        return 'other'
+
+
+def by_category(distances: dict, categories: list) -> dict:
+    """{category: {method: M distance mean_ci}} over the pairs of each category."""
+    cats = np.asarray(categories)
+    return {c: {name: mean_ci(d[cats == c]) for name, d in distances.items()} for c in sorted(set(categories))}
 
 
 def subgoal_latency(planner: SubgoalPlanner, ep, runs: int = 5) -> dict:
@@ -195,6 +210,13 @@ def report_lines(result: dict) -> list:
               f'{lr["left_vs_right"]["mean"]:.3f} ± {lr["left_vs_right"]["ci95"]:.3f}; same command, '
               f'another seed: {lr["same_command_other_seed"]["mean"]:.3f} ± '
               f'{lr["same_command_other_seed"]["ci95"]:.3f}.']
+    cats = result.get('by_category', {})
+    if cats:
+        names = list(rows)
+        lines += ['', 'M cosine distance to truth per task category (pairs):', '',
+                  table(['category', 'pairs'] + names,
+                        [[c, str(next(iter(m.values()))['n'])] + [f'{m[n]["mean"]:.3f} ± {m[n]["ci95"]:.3f}' for n in names]
+                         for c, m in cats.items()])]
     return lines
 
 
