@@ -11,6 +11,7 @@ demo's first frame one draw in its length.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -37,9 +38,15 @@ class WindowConfig:
     # keyframe goals 102 of 135 against 94 for the same fine-tune without (docs/policy_rounds.md,
     # twentieth round). 0 by default, so that earlier recipes draw the windows they drew.
     first_share: float = 0.0
+    # Share of windows whose goal image is Gaussian-blurred (sigma uniform in GOAL_BLUR_SIGMA px at
+    # the policy's size): generated subgoals are soft where the future is uncertain, and the policy
+    # trained on sharp goals completed 83 of 135 with keyframes blurred by 1.5 px at 96 px against
+    # 102 sharp, as many as with the generator's subgoals (84). 0 by default: earlier recipes draw
+    # the augmentation they drew.
+    goal_blur: float = 0.0
 
     def __post_init__(self) -> None:
-        for name in ('final_share', 'first_share'):
+        for name in ('final_share', 'first_share', 'goal_blur'):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ValueError(f'{name}: must lie in [0, 1], got {getattr(self, name)}')
         if not 1 <= self.k_min <= self.k_max:
@@ -49,6 +56,8 @@ class WindowConfig:
         if self.chunk < 1:
             raise ValueError(f'chunk: must be >= 1, got {self.chunk}')
 
+
+GOAL_BLUR_SIGMA = (0.5, 1.5)
 
 STATE_DIM = 8  # robot state: the 7 arm joint positions (rad) and the gripper width (m)
 # ... and the TCP's measured motion over the last control step (position change m, rotation vector
@@ -128,9 +137,24 @@ def chunks(actions: np.ndarray, start: int, size: int) -> np.ndarray:
     return actions[idx]
 
 
+def gaussian_blur(x: torch.Tensor, sigma: torch.Tensor) -> torch.Tensor:
+    """Each image of ``x`` ``(B, C, S, S)`` blurred by a Gaussian of its own ``sigma`` (B,) px;
+    a sigma of 0 leaves the image as it is. Borders are replicated."""
+    b, c, h, w = x.shape
+    radius = max(1, math.ceil(3 * float(sigma.max())))
+    t = torch.arange(-radius, radius + 1, dtype=x.dtype)
+    kernel = torch.exp(-0.5 * (t[None] / sigma.to(x.dtype).clamp(min=1e-3)[:, None]) ** 2)
+    kernel = (kernel / kernel.sum(dim=1, keepdim=True)).repeat_interleave(c, dim=0)  # (B * C, K)
+    y = F.pad(x.reshape(1, b * c, h, w), (radius,) * 4, mode='replicate')
+    y = F.conv2d(y, kernel[:, None, :, None], groups=b * c)
+    y = F.conv2d(y, kernel[:, None, None, :], groups=b * c)
+    return y.reshape(b, c, h, w)
+
+
 def augment(frames: torch.Tensor, goals: torch.Tensor | None, generator: torch.Generator,
-            *, scale: tuple[float, float] = (0.8, 1.0), jitter: float = 0.2) -> tuple:
-    """The same random resized crop and colour jitter on each observation and its goal.
+            *, scale: tuple[float, float] = (0.8, 1.0), jitter: float = 0.2, goal_blur: float = 0.0) -> tuple:
+    """The same random resized crop and colour jitter on each observation and its goal, and for a
+    share ``goal_blur`` of the goals a Gaussian blur (sigma uniform in GOAL_BLUR_SIGMA).
 
     ``frames``/``goals`` float ``(B, 3, S, S)`` in [0, 1]; crops keep the aspect ratio.
     """
@@ -150,4 +174,11 @@ def augment(frames: torch.Tensor, goals: torch.Tensor | None, generator: torch.G
         mean = x.mean(dim=(1, 2, 3), keepdim=True)
         return ((x - mean) * contrast + mean * bright).clamp(0, 1).contiguous()
 
-    return apply(frames), (apply(goals) if goals is not None else None)
+    if goals is None:
+        return apply(frames), None
+    goals = apply(goals)
+    if goal_blur > 0:  # drawn last, so a share of 0 keeps the draws of the recipes before it
+        sigma = torch.empty(b).uniform_(*GOAL_BLUR_SIGMA, generator=generator)
+        sigma = torch.where(torch.rand(b, generator=generator) < goal_blur, sigma, torch.zeros(b))
+        goals = gaussian_blur(goals, sigma).clamp(0, 1)
+    return apply(frames), goals

@@ -127,7 +127,7 @@ def batch(model, demos: Demos, rows: np.ndarray, window: WindowConfig, gen: torc
     if model.config.goal == 'image':
         goal = images_to_input(np.stack([demos.frames[e][g] for e, _, g in rows]))
     if gen is not None:
-        obs, goal = augment(obs, goal, gen)
+        obs, goal = augment(obs, goal, gen, goal_blur=window.goal_blur)
     text = None
     if model.config.goal == 'language':
         text = torch.as_tensor(np.stack([demos.text[e] for e, _, _ in rows])).to(device)
@@ -294,6 +294,9 @@ def main(argv=None) -> int:
     ap.add_argument('--first-share', type=float, default=WindowConfig.first_share,
                     help='share of windows that start at the demo\'s first frame, where every rollout starts '
                          '(default %(default)s)')
+    ap.add_argument('--goal-blur', type=float, default=WindowConfig.goal_blur,
+                    help='share of goal images blurred (a Gaussian of 0.5-1.5 px), as generated subgoals are soft '
+                         '(default %(default)s)')
     ap.add_argument('--val-every', type=int, default=TrainConfig.val_every)
     ap.add_argument('--checkpoint-every', type=int, default=TrainConfig.checkpoint_every)
     ap.add_argument('--device', choices=DEVICES, default='auto', help='where to train (auto: CUDA if present)')
@@ -318,7 +321,8 @@ def main(argv=None) -> int:
                             wrist_size=args.wrist, chunk=args.chunk, objective=args.objective,
                             control_rate=args.rate)
         window = WindowConfig(k_min=args.k_min, k_max=args.k_max, k_delta=args.k_delta, chunk=pcfg.chunk,
-                              final_share=args.final_share, first_share=args.first_share)
+                              final_share=args.final_share, first_share=args.first_share,
+                              goal_blur=args.goal_blur)
         device = resolve_device(args.device)
         if args.init is not None:
             initial_policy(args.init, pcfg)  # before the minutes of loading the bags

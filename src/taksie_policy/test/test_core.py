@@ -3,7 +3,7 @@ import pytest
 
 from taksie_common import geometry
 from taksie_policy.core import SafetyConfig, UnsafeAction, safe_target
-from taksie_policy.data import WindowConfig, augment, chunks, extend, sample_windows
+from taksie_policy.data import WindowConfig, augment, chunks, extend, gaussian_blur, sample_windows
 
 import torch
 
@@ -123,3 +123,28 @@ def test_observation_and_goal_get_the_same_augmentation():
     x = torch.rand(4, 3, 16, 16)
     a, b = augment(x, x.clone(), torch.Generator().manual_seed(0))
     assert torch.equal(a, b) and not torch.equal(a, x) and a.is_contiguous()
+
+
+def test_a_share_of_goals_is_blurred_and_the_observations_are_not():
+    x = torch.rand(64, 3, 16, 16)
+    plain_obs, plain_goal = augment(x, x.clone(), torch.Generator().manual_seed(0))
+    obs, goal = augment(x, x.clone(), torch.Generator().manual_seed(0), goal_blur=0.5)
+    assert torch.equal(obs, plain_obs)  # the blur is drawn after the crop and jitter
+    blurred = (goal - plain_goal).abs().flatten(1).amax(dim=1) > 1e-6
+    assert 16 < int(blurred.sum()) < 48  # about half
+    # a blurred goal is smoother: less energy between neighbouring pixels
+    step = lambda g: (g[..., 1:] - g[..., :-1]).abs().mean()
+    assert step(goal[blurred]) < 0.7 * step(plain_goal[blurred])
+    with pytest.raises(ValueError, match='goal_blur'):
+        WindowConfig(goal_blur=1.5)
+
+
+def test_the_gaussian_blur_keeps_flat_images_and_spreads_a_point():
+    flat = torch.full((2, 3, 9, 9), 0.4)
+    assert torch.allclose(gaussian_blur(flat, torch.tensor([0.0, 1.0])), flat)
+    point = torch.zeros(2, 1, 9, 9)
+    point[:, :, 4, 4] = 1.0
+    out = gaussian_blur(point, torch.tensor([0.0, 1.0]))
+    assert torch.equal(out[0], point[0])  # sigma 0: unchanged
+    assert abs(float(out[1].sum()) - 1.0) < 1e-5 and float(out[1, 0, 4, 4]) < 0.2
+    assert torch.allclose(out[1, 0, 4, 3], out[1, 0, 3, 4]) and float(out[1, 0, 4, 3]) > 0.05
