@@ -17,6 +17,7 @@ A sample grid (current | generated | ground truth) is written to --out/samples e
 """
 
 import argparse
+import copy
 import sys
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -31,7 +32,7 @@ from taksie_learning.checkpoint import CheckpointError
 from taksie_learning.cli import int_tuple
 from taksie_learning.images import resize_frames
 from taksie_learning.text import CLIPText, MiniLMText
-from taksie_learning.training import STATE_FILE, Run, finish
+from taksie_learning.training import STATE_FILE, Run, ema_update, finish
 
 from .data import all_frames, history_batch, keyframe_pairs
 from .model import (PREDICTION_TYPES, GeneratorConfig, build_generator, condition_dropout, images_to_tensor,
@@ -51,8 +52,13 @@ class TrainConfig:
     seed: int = 0
     keyframe_rule: str = subgoals.GROUND_TRUTH_RULE  # stage 2's subgoals (subgoals.select)
     interval: int = 20  # the fixed rule's steps between subgoals
+    # EMA of the weights (0: none; the published checkpoint is then the raw weights, as for the
+    # generators trained before 22 December). Diffusion models sample from averaged weights.
+    ema: float = 0.0
 
     def __post_init__(self):
+        if not 0.0 <= self.ema < 1.0:
+            raise ValueError(f'ema = {self.ema!r} must lie in [0, 1)')
         if self.stage not in (1, 2):
             raise ValueError(f'stage = {self.stage!r} must be 1 or 2')
         if self.keyframe_rule not in subgoals.RULES:
@@ -147,6 +153,10 @@ def train(data: Data, cfg: TrainConfig, gcfg: GeneratorConfig, out: Path, *, nul
     else:
         model = build_generator(gcfg)
     model.train()
+    ema = None
+    if cfg.ema:
+        ema = load_generator(run_dir / 'ema') if run.resumed else copy.deepcopy(model)
+    published = model if ema is None else ema
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr)
     if run.step:
         checkpoint.load_optimizer(run_dir, opt)
@@ -155,8 +165,10 @@ def train(data: Data, cfg: TrainConfig, gcfg: GeneratorConfig, out: Path, *, nul
     frames_index = all_frames([len(f) for f in data.frames])
 
     def save() -> None:
-        save_generator(out, model, half=True)
+        save_generator(out, published, half=True)
         save_generator(run_dir, model)
+        if ema is not None:
+            save_generator(run_dir / 'ema', ema)
         checkpoint.save_optimizer(run_dir, opt)
 
     for step in run.steps(cfg.steps, save, every=cfg.checkpoint_every, desc=f'stage {cfg.stage}',
@@ -173,13 +185,15 @@ def train(data: Data, cfg: TrainConfig, gcfg: GeneratorConfig, out: Path, *, nul
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
+        if ema is not None:
+            ema_update(ema, model, step, cfg.ema)
         n = step + 1
         if n % 50 == 0 or n == cfg.steps:
             run.log({'step': n, 'loss': float(loss.item())}, loss=f'{loss.item():.4f}')
         elif n % 10 == 0:
             run.show(loss=f'{loss.item():.4f}')
         if cfg.stage == 2 and (n % cfg.sample_every == 0 or n == cfg.steps):
-            write_grid(model, scheduler, data, pairs, cfg, null, out / 'samples' / f'step_{n:06d}.png')
+            write_grid(published, scheduler, data, pairs, cfg, null, out / 'samples' / f'step_{n:06d}.png')
     return {'step': run.step, 'loss': run.history[-1]['loss'] if run.history else None,
             'steps_per_s': run.steps_per_s, 'pairs': len(pairs), 'frames': len(frames_index)}
 
@@ -195,6 +209,9 @@ def main(argv=None) -> int:
     ap.add_argument('--steps', type=int, default=8000)
     ap.add_argument('--batch', type=int, default=32)
     ap.add_argument('--lr', type=float, default=5e-4)
+    ap.add_argument('--ema', type=float, default=TrainConfig.ema,
+                    help='decay of an exponential moving average of the weights, published instead of the raw '
+                         'weights (e.g. 0.999; default %(default)s: none)')
     ap.add_argument('--seed', type=int, default=0)
     ap.add_argument('--sample-every', type=int, default=500)
     ap.add_argument('--checkpoint-every', type=int, default=500)
@@ -217,7 +234,7 @@ def main(argv=None) -> int:
         cfg = TrainConfig(stage=args.stage, steps=args.steps, batch=args.batch, lr=args.lr,
                           seed=args.seed, sample_every=args.sample_every,
                           checkpoint_every=args.checkpoint_every, keyframe_rule=args.keyframe_rule,
-                          interval=args.interval)
+                          interval=args.interval, ema=args.ema)
         encoder = representation.load_encoder(args.encoder)
         prediction = {} if args.prediction is None else {'prediction_type': args.prediction}
         if args.init is not None and args.prediction is not None:

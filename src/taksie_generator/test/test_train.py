@@ -11,7 +11,7 @@ from conftest import TINY
 
 
 @pytest.mark.parametrize('bad', [dict(stage=3), dict(steps=0), dict(batch=0), dict(sample_steps=0),
-                                 dict(keyframe_rule='random'), dict(interval=0)])
+                                 dict(keyframe_rule='random'), dict(interval=0), dict(ema=1.0)])
 def test_bad_training_options_name_the_field(bad):
     with pytest.raises(ValueError, match=next(iter(bad))):
         TrainConfig(**bad)
@@ -45,3 +45,18 @@ def test_stage_two_trains_writes_samples_and_resumes_as_the_uninterrupted_run(tm
     with pytest.raises(CheckpointError, match="stage was 2"):
         train(tiny_data(), TrainConfig(stage=1, steps=6, batch=4), tiny_config, tmp_path / 'resumed',
               null=NULL, progress=False)
+
+
+def test_with_an_ema_the_published_weights_are_the_average_and_resume_exactly(tmp_path, tiny_config):
+    cfg = TrainConfig(stage=2, steps=4, batch=4, checkpoint_every=2, sample_every=2, sample_steps=2, ema=0.9)
+    train(tiny_data(), cfg, tiny_config, tmp_path / 'straight', null=NULL, progress=False)
+    raw = load_file(str(tmp_path / 'straight' / 'train' / 'model.safetensors'))
+    avg = load_file(str(tmp_path / 'straight' / 'train' / 'ema' / 'model.safetensors'))
+    published = load_file(str(tmp_path / 'straight' / 'model.safetensors'))
+    assert any(not torch.equal(raw[k], avg[k]) for k in raw)
+    assert all(torch.equal(published[k], avg[k].half()) for k in avg)  # published as float16
+    train(tiny_data(), TrainConfig(**{**cfg.__dict__, 'steps': 2}), tiny_config, tmp_path / 'resumed',
+          null=NULL, progress=False)
+    train(tiny_data(), cfg, tiny_config, tmp_path / 'resumed', null=NULL, progress=False)
+    again = load_file(str(tmp_path / 'resumed' / 'train' / 'ema' / 'model.safetensors'))
+    assert all(torch.equal(avg[k], again[k]) for k in avg)

@@ -105,6 +105,15 @@ class Run:
         self.steps_per_s = (self.step - first) / max(time.monotonic() - start, 1e-9)
 
 
+def ema_update(ema: torch.nn.Module, model: torch.nn.Module, step: int, decay: float) -> None:
+    """Moves ``ema``'s parameters toward ``model``'s after optimiser step ``step`` (0-based), at
+    ``min(decay, (1 + step) / (10 + step))``: a short warm-up, so the first weights do not linger."""
+    d = min(decay, (1 + step) / (10 + step))
+    with torch.no_grad():
+        for pe, pm in zip(ema.parameters(), model.parameters()):
+            pe.lerp_(pm, 1 - d)
+
+
 def finish(ap, training: Callable[[], Mapping[str, Any]]) -> int:
     """A training command's end: runs ``training``, prints its metrics as one JSON line, and
     exits 1 naming the problem when the run in --out cannot be resumed."""

@@ -30,7 +30,7 @@ from taksie_learning import checkpoint, episodes
 from taksie_learning.checkpoint import CheckpointError
 from taksie_learning.cli import DEVICES, int_tuple, resolve_device
 from taksie_learning.images import resize_frames
-from taksie_learning.training import STATE_FILE, Run, finish
+from taksie_learning.training import STATE_FILE, Run, ema_update, finish
 
 from .data import MOTION_STATE_DIM, STATE_DIM, WindowConfig, augment, chunks, extend, robot_state, sample_windows, tcp_motions
 from .model import (OBJECTIVES, DiffusionPolicy, PolicyConfig, action_loss, build_policy, images_to_input, load_policy,
@@ -243,10 +243,7 @@ def train(demos: Demos, held_out: Demos | None, cfg: TrainConfig, pcfg: PolicyCo
         loss.backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
         opt.step()
-        decay = min(cfg.ema, (1 + step) / (10 + step))
-        with torch.no_grad():
-            for pe, pm in zip(ema.parameters(), model.parameters()):
-                pe.lerp_(pm, 1 - decay)
+        ema_update(ema, model, step, cfg.ema)
         n = step + 1
         if held_out is not None and (n % cfg.val_every == 0 or n == cfg.steps):
             val = validation_loss(ema, held_out, window, cfg)
