@@ -39,10 +39,9 @@ class WindowConfig:
     # twentieth round). 0 by default, so that earlier recipes draw the windows they drew.
     first_share: float = 0.0
     # Share of windows whose goal image is Gaussian-blurred (sigma uniform in GOAL_BLUR_SIGMA px at
-    # the policy's size): generated subgoals are soft where the future is uncertain, and the policy
-    # trained on sharp goals completed 83 of 135 with keyframes blurred by 1.5 px at 96 px against
-    # 102 sharp, as many as with the generator's subgoals (84). 0 by default: earlier recipes draw
-    # the augmentation they drew.
+    # the policy's size), for soft generated subgoals. Measured and not in the recipe: fine-tuned
+    # with 0.5, generated subgoals 82 of 135 against 81, keyframes 98 against 102 (README, the
+    # generator's "Does the policy follow them?"). 0 by default: earlier recipes draw what they drew.
     goal_blur: float = 0.0
 
     def __post_init__(self) -> None:
