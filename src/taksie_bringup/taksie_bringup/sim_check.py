@@ -78,6 +78,8 @@ class Setup:
     planner: SubgoalPlanner | None = None  # goals 'generated'
     command_delay: int = 0  # physics ticks from the observation to its command taking effect (the
     # graph's inference and delivery time); the previous command stays in force meanwhile
+    subgoal_delay: int = 0  # control steps from a request to its subgoal taking effect (the graph's
+    # generation and delivery time); the policy follows the previous subgoal meanwhile
 
 
 def operator_step(bridge: Bridge, operator: Operator, ticks: int) -> bool:
@@ -136,7 +138,7 @@ def control(s: Setup, task: str, goal_for, n: int, final_tcp: np.ndarray | None 
     ticks = round(bridge.config.physics_rate / CONTROL_RATE)
     bridge.set_task(task)
     task_def, scene0 = tasks.get(task), bridge.scene_state()
-    goal, goal_index = goal_for(0, None), 0
+    goal, goal_index, pending = goal_for(0, None), 0, None  # pending: (step it takes effect, subgoal)
     if s.evaluator is not None:
         s.evaluator.set_subgoal(goal)
     if s.policy is not None:
@@ -149,9 +151,10 @@ def control(s: Setup, task: str, goal_for, n: int, final_tcp: np.ndarray | None 
         frames.append(frame)
         if s.evaluator is not None and t:  # the evaluator judges the frame the policy is about to see
             verdict = s.evaluator.observe(frame, t / CONTROL_RATE)
-            nxt = goal_for(goal_index + 1, frame) if verdict and verdict.request else None
-            if nxt is not None:
-                goal, goal_index = nxt, goal_index + 1
+            nxt = goal_for(goal_index + 1, frame) if verdict and verdict.request and pending is None else None
+            pending = (t + s.subgoal_delay, nxt) if nxt is not None else pending
+            if pending is not None and t >= pending[0]:
+                goal, goal_index, pending = pending[1], goal_index + 1, None
                 s.evaluator.set_subgoal(goal)
         pos, quat = bridge.tcp_pose()
         try:
@@ -335,7 +338,8 @@ def _init_worker(args) -> None:
     evaluator = (ProgressEvaluator(encoder, EvaluatorConfig(delta=args.delta, lam=args.lam, control_rate=CONTROL_RATE))
                  if encoder is not None else None)
     _WORKER['setup'] = Setup(bridge, args.goals, policy, evaluator, encoder, args.steps, safety, args.integrate,
-                             args.keyframe_rule, args.interval, args.image_delay, planner, args.command_delay)
+                             args.keyframe_rule, args.interval, args.image_delay, planner, args.command_delay,
+                             args.subgoal_delay)
 
 
 def _run_one(demo: episodes.Episode) -> dict:
@@ -399,6 +403,9 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument('--command-delay', type=int, default=0, metavar='TICKS',
                     help='physics ticks (240 Hz) from the observation to its command taking effect, at most one '
                          'control step (the graph\'s inference and delivery time)')
+    ap.add_argument('--subgoal-delay', type=int, default=0, metavar='STEPS',
+                    help='keyframes, generated: control steps from a request to its subgoal taking effect '
+                         '(the graph\'s generation and delivery time)')
     ap.add_argument('--tasks', default='', help='comma-separated task names (default: all)')
     ap.add_argument('--per-task', type=int, default=4, help='demos per task (0: all)')
     ap.add_argument('--steps', type=int, default=360)
@@ -442,8 +449,8 @@ def main(argv=None) -> int:
             ap.exit(2, f'sim_check: error: {err}\n')
     if args.workers < 1:
         ap.exit(2, 'sim_check: error: --workers must be at least 1\n')
-    if args.image_delay < 0:
-        ap.exit(2, 'sim_check: error: --image-delay must be >= 0\n')
+    if args.image_delay < 0 or args.subgoal_delay < 0:
+        ap.exit(2, 'sim_check: error: --image-delay and --subgoal-delay must be >= 0\n')
     if not 0 <= args.command_delay < round(BridgeConfig.physics_rate / CONTROL_RATE):
         ap.exit(2, 'sim_check: error: --command-delay must lie in [0, one control step of physics ticks)\n')
     if args.interval < 1:

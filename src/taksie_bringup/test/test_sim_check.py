@@ -62,13 +62,14 @@ class Recorder:
     uses_wrist = False
 
     def __init__(self):
-        self.seen = []
+        self.seen, self.goals = [], []
 
     def hold(self, width=None):
         self.seen.clear()
 
-    def step(self, frame, pos, quat, **_):
+    def step(self, frame, pos, quat, goal=None, **_):
         self.seen.append(frame.copy())
+        self.goals.append(goal)
         return Command(pos + np.array([0.0, 0.01, 0.0]), quat, 1.0, False)
 
 
@@ -102,6 +103,29 @@ def test_a_command_takes_effect_the_command_delay_after_its_observation(bridge, 
         lags[delay] = np.array(commanded[-4:]) - np.array(observed[-4:])
     np.testing.assert_allclose(lags[0], 0.0, atol=1e-9)
     np.testing.assert_allclose(lags[5], 5 * bridge.dt, atol=1e-9)
+
+
+class Requester:
+    """A stand-in evaluator that asks for the next subgoal at every frame."""
+
+    def set_subgoal(self, image):
+        pass
+
+    def observe(self, frame, stamp):
+        return SimpleNamespace(request='reached')
+
+
+@pytest.mark.parametrize('delay, expected', [(0, [0, 1, 2, 3, 4, 5, 6, 7]), (3, [0, 0, 0, 0, 1, 1, 1, 1])])
+def test_a_requested_subgoal_takes_effect_the_subgoal_delay_later(bridge, delay, expected):
+    """Asked for at step 1, the next keyframe reaches the policy at step 1 + delay, and no second
+    request is made while one is on its way."""
+    demo = SimpleNamespace(metadata={'task': 'open_drawer', 'seed': 3}, name='d', frames=np.zeros((2, 96, 96, 3), np.uint8),
+                           ee_pose=np.zeros((2, 7)), actions=np.zeros((1, 7)))
+    keyframes = np.arange(10, dtype=np.uint8)[:, None, None, None] * np.ones((1, 96, 96, 3), np.uint8)
+    step = Recorder()
+    rollout(Setup(bridge, 'keyframes', step, Requester(), None, 8, SafetyConfig(), True, subgoal_delay=delay),
+            demo, keyframes)
+    assert [int(g[0, 0, 0]) for g in step.goals] == expected
 
 
 def test_the_evaluator_defaults_are_those_of_evaluates_methods():
