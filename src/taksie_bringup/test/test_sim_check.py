@@ -73,13 +73,18 @@ class Recorder:
         return Command(pos + np.array([0.0, 0.01, 0.0]), quat, 1.0, False)
 
 
+def drawer_demo():
+    """A stand-in demo of `open_drawer` (seed 3): its start scene, no frames worth showing."""
+    return SimpleNamespace(metadata={'task': 'open_drawer', 'seed': 3}, name='d', frames=np.zeros((2, 96, 96, 3), np.uint8),
+                           ee_pose=np.zeros((2, 7)), actions=np.zeros((1, 7)))
+
+
 @pytest.mark.parametrize('delay', [0, 2])
 def test_the_policy_sees_frames_as_old_as_the_image_delay(bridge, delay, monkeypatch):
     step, rendered = Recorder(), []
     render = bridge.world.render
     monkeypatch.setattr(bridge.world, 'render', lambda: (rendered.append(render()), rendered[-1])[1])
-    demo = SimpleNamespace(metadata={'task': 'open_drawer', 'seed': 3}, name='d', frames=np.zeros((2, 96, 96, 3), np.uint8),
-                           ee_pose=np.zeros((2, 7)), actions=np.zeros((1, 7)))
+    demo = drawer_demo()
     safety = SafetyConfig()
     rollout(Setup(bridge, 'final', step, None, None, 5, safety, True, image_delay=delay), demo, None)
     assert len(step.seen) == 5
@@ -89,8 +94,7 @@ def test_the_policy_sees_frames_as_old_as_the_image_delay(bridge, delay, monkeyp
 
 
 def test_a_command_takes_effect_the_command_delay_after_its_observation(bridge, monkeypatch):
-    demo = SimpleNamespace(metadata={'task': 'open_drawer', 'seed': 3}, name='d', frames=np.zeros((2, 96, 96, 3), np.uint8),
-                           ee_pose=np.zeros((2, 7)), actions=np.zeros((1, 7)))
+    demo = drawer_demo()
     command_pose = bridge.command_pose
     lags = {}
     for delay in (0, 5):
@@ -119,8 +123,7 @@ class Requester:
 def test_a_requested_subgoal_takes_effect_the_subgoal_delay_later(bridge, delay, expected):
     """Asked for at step 1, the next keyframe reaches the policy at step 1 + delay, and no second
     request is made while one is on its way."""
-    demo = SimpleNamespace(metadata={'task': 'open_drawer', 'seed': 3}, name='d', frames=np.zeros((2, 96, 96, 3), np.uint8),
-                           ee_pose=np.zeros((2, 7)), actions=np.zeros((1, 7)))
+    demo = drawer_demo()
     keyframes = np.arange(10, dtype=np.uint8)[:, None, None, None] * np.ones((1, 96, 96, 3), np.uint8)
     step = Recorder()
     rollout(Setup(bridge, 'keyframes', step, Requester(), None, 8, SafetyConfig(), True, subgoal_delay=delay),
