@@ -13,3 +13,4 @@ generator:
     progress: true  # feed the progress history to the GRU (false: the ablation)
     image_topic: "/camera/color/image_raw"
     threads: 1  # torch CPU threads; 1 leaves a core to the policy (0: torch's default)
+    sampler_nice: 19  # nice of the sampling thread: the control loop gets the cores first (0: as started)

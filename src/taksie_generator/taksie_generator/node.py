@@ -8,13 +8,15 @@ published on `/taksie/subgoal` (latched Image, at the generator's resolution, st
 it was made from) with `/taksie/subgoal_info` beside it (latched String, JSON: episode, index,
 instruction, negative_prompt, reason, stamp, seconds).
 
-Sampling runs on a worker thread, so callbacks never wait on it. A new command interrupts the
-subgoal being sampled (between denoising steps) and starts over; requests that arrive while a
-subgoal is being made are answered by that subgoal.
+Sampling runs on a worker thread, so callbacks never wait on it, at a low CPU priority
+(`sampler_nice`), so that on shared cores the control loop (driver or sim, policy, evaluator) runs
+first. A new command interrupts the subgoal being sampled (between denoising steps) and starts
+over; requests that arrive while a subgoal is being made are answered by that subgoal.
 """
 from __future__ import annotations
 
 import json
+import os
 import threading
 from dataclasses import dataclass
 
@@ -35,6 +37,9 @@ from .model import load_generator
 from .sampling import Interrupted
 
 _SAMPLING = SamplingConfig()  # the one source of the sampling defaults
+# Sampling at the control loop's priority cost TaKSIE its rotations through the graph on two
+# cores (1 of 8 red-block rotations against 4 of 8 at nice 19; README, the generator)
+SAMPLER_NICE = 19
 PARAMETERS = {
     'checkpoint': ('checkpoints/generator', text_param('generator checkpoint directory')),
     'encoder': ('checkpoints/representation', text_param(
@@ -50,6 +55,8 @@ PARAMETERS = {
     'image_topic': (c.CAMERA_IMAGE.topic, text_param('camera image topic')),
     'threads': (1, int_param(0, 256, 'torch CPU threads for sampling; 0 keeps torch\'s default. One '
                                      'leaves the other core of a 2-core machine to the policy')),
+    'sampler_nice': (SAMPLER_NICE, int_param(0, 19, 'nice value of the sampling thread (0-19; higher: '
+                                                    'yields the cores to the control loop; 0: as started)')),
 }
 
 
@@ -85,6 +92,7 @@ class GeneratorNode(Node):
         self._busy = False
         self._closing = False
         self._planned = 0  # the episode the planner holds (worker thread only)
+        self._nice = p['sampler_nice']
         self._worker = threading.Thread(target=self._work, name='subgoal-sampler', daemon=True)
         self._worker.start()
         m = self.planner.model.config
@@ -133,6 +141,8 @@ class GeneratorNode(Node):
     # --- the worker thread ---
 
     def _work(self) -> None:
+        # Linux: PRIO_PROCESS 0 is this thread only; a thread may raise its own nice value, never lower it
+        os.setpriority(os.PRIO_PROCESS, 0, max(self._nice, os.getpriority(os.PRIO_PROCESS, 0)))
         while True:
             with self._cv:
                 self._cv.wait_for(lambda: self._closing or (self._job is not None and self._frame is not None))

@@ -1,5 +1,6 @@
 """The generator's run-time planner (ROS-free) and its node over real rclpy / Fast DDS."""
 import json
+import os
 import signal
 import subprocess
 import time
@@ -98,11 +99,13 @@ def test_planner_rejects_bad_input_by_name(parts, text):
 
 
 def test_node_publishes_on_a_command_and_on_each_request_and_rejects_bad_input(checkpoints):
+    started_at = os.getpriority(os.PRIO_PROCESS, 0)
     ctx = Context()
     rclpy.init(context=ctx)
     node = GeneratorNode(context=ctx, parameter_overrides=[
         Parameter('checkpoint', value=str(checkpoints / 'generator')),
-        Parameter('encoder', value=str(checkpoints / 'encoder')), Parameter('steps', value=2)])
+        Parameter('encoder', value=str(checkpoints / 'encoder')), Parameter('steps', value=2),
+        Parameter('sampler_nice', value=7)])
     probe = Node('probe', context=ctx)
     latched = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
     subgoals, infos = [], []
@@ -144,6 +147,9 @@ def test_node_publishes_on_a_command_and_on_each_request_and_rejects_bad_input(c
         assert infos[0]['instruction'] == 'open the drawer' and infos[0]['negative_prompt'] == 'close the drawer'
         assert (subgoals[0].width, subgoals[0].height, subgoals[0].encoding) == (16, 16, 'rgb8')
         assert messages.from_time(subgoals[0].header.stamp) == pytest.approx(2.0)
+        # only the sampling thread yields the cores: this thread, which ran the constructor, keeps its priority
+        assert os.getpriority(os.PRIO_PROCESS, node._worker.native_id) == max(7, started_at)
+        assert os.getpriority(os.PRIO_PROCESS, 0) == started_at
 
         camera.publish(convert.rgb_to_image(FRAME[::-1].copy(), 3.0, 'cam'))
         spin_until(lambda: node._frame is not None and node._frame[1] == pytest.approx(3.0))
