@@ -38,7 +38,7 @@ from .sampling import Interrupted
 
 _SAMPLING = SamplingConfig()  # the one source of the sampling defaults
 # Sampling at the control loop's priority cost TaKSIE its rotations through the graph on two
-# cores (1 of 8 red-block rotations against 4 of 8 at nice 19; README, the generator)
+# cores (2 of 24 red-block rotation rollouts against 4 of 8 at nice 19; README, the generator)
 SAMPLER_NICE = 19
 PARAMETERS = {
     'checkpoint': ('checkpoints/generator', text_param('generator checkpoint directory')),
