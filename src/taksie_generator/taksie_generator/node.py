@@ -92,8 +92,8 @@ class GeneratorNode(Node):
         self._busy = False
         self._closing = False
         self._planned = 0  # the episode the planner holds (worker thread only)
-        self._nice = p['sampler_nice']
-        self._worker = threading.Thread(target=self._work, name='subgoal-sampler', daemon=True)
+        self._worker = threading.Thread(target=self._work, args=(p['sampler_nice'],), name='subgoal-sampler',
+                                        daemon=True)
         self._worker.start()
         m = self.planner.model.config
         self.get_logger().info(f'subgoal generator up: {m.image_size} px, {p["steps"]} DDIM steps, '
@@ -140,9 +140,9 @@ class GeneratorNode(Node):
 
     # --- the worker thread ---
 
-    def _work(self) -> None:
+    def _work(self, nice: int) -> None:
         # Linux: PRIO_PROCESS 0 is this thread only; a thread may raise its own nice value, never lower it
-        os.setpriority(os.PRIO_PROCESS, 0, max(self._nice, os.getpriority(os.PRIO_PROCESS, 0)))
+        os.setpriority(os.PRIO_PROCESS, 0, max(nice, os.getpriority(os.PRIO_PROCESS, 0)))
         while True:
             with self._cv:
                 self._cv.wait_for(lambda: self._closing or (self._job is not None and self._frame is not None))
