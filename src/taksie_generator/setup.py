@@ -25,6 +25,7 @@ setup(
             'node = taksie_generator.node:main',
             'train = taksie_generator.train:main',
             'quality = taksie_generator.quality:main',
+            'cache_goals = taksie_generator.cache_goals:main',
         ],
     },
 )

@@ -43,9 +43,13 @@ class WindowConfig:
     # with 0.5, generated subgoals 82 of 135 against 81, keyframes 98 against 102 (README, the
     # generator's "Does the policy follow them?"). 0 by default: earlier recipes draw what they drew.
     goal_blur: float = 0.0
+    # Share of windows whose goal is the generator's subgoal for the stretch of the demo the window
+    # starts in (taksie_generator cache_goals), not a frame of the demo: the policy then learns the
+    # generator's errors as well as its subgoals. 0 by default: earlier recipes draw what they drew.
+    generated_share: float = 0.0
 
     def __post_init__(self) -> None:
-        for name in ('final_share', 'first_share', 'goal_blur'):
+        for name in ('final_share', 'first_share', 'goal_blur', 'generated_share'):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ValueError(f'{name}: must lie in [0, 1], got {getattr(self, name)}')
         if not 1 <= self.k_min <= self.k_max:
@@ -128,6 +132,25 @@ def sample_windows(lengths: list[int], n: int, cfg: WindowConfig, rng: np.random
         goal[first] = np.minimum(k[first], lengths[ep][first] - 1)
     goal[final] = lengths[ep][final] - 1
     return np.stack([ep, start, goal], axis=1)
+
+
+def swap_generated(rows: np.ndarray, segments: list, share: float, rng: np.random.Generator) -> tuple:
+    """``(rows, generated)``: for a share ``share`` of the ``(episode, start, goal)`` rows, a window
+    on a demo with generated subgoals instead, its start uniform over the frames those subgoals
+    cover and its goal the index of the subgoal generated for that stretch; ``generated`` (n,) bool
+    marks them. ``segments[e]`` is episode e's ``(J, 2)`` [start, end) frames per subgoal, or None."""
+    rows, n = rows.copy(), len(rows)
+    have = np.array([e for e, s in enumerate(segments) if s is not None and len(s)])
+    if not len(have):
+        raise ValueError('generated goals: no episode has any')
+    generated = rng.random(n) < share
+    for i in np.flatnonzero(generated):
+        e = int(have[rng.integers(len(have))])
+        seg = segments[e]
+        start = int(rng.integers(seg[0, 0], seg[-1, 1]))
+        j = min(int(np.searchsorted(seg[:, 1], start, side='right')), len(seg) - 1)
+        rows[i] = (e, max(start, int(seg[j, 0])), j)
+    return rows, generated
 
 
 def chunks(actions: np.ndarray, start: int, size: int) -> np.ndarray:

@@ -11,7 +11,10 @@ steps, AdamW with a warm-up and a cosine decay to 0 at --steps. The float32 raw 
 optimizer and run state live in --out/train; rerunning resumes (exactly, with the same --steps: the
 decay ends there). --init DIR starts from a checkpoint's weights and statistics instead of from
 scratch (fine-tuning: a sim-trained policy on real demos, or a policy on a grown data set); the
-run's architecture flags must describe that checkpoint.
+run's architecture flags must describe that checkpoint. --generated-goals FILE (taksie_generator
+cache_goals) with --generated-share S swaps a share S of the windows for ones whose goal is the
+generator's subgoal for the stretch of the demo they start in, so the policy also learns to follow
+what the generator draws.
 Writes --out/train/loss.png.
 """
 from __future__ import annotations
@@ -26,13 +29,14 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from taksie_learning import checkpoint, episodes
+from taksie_learning import checkpoint, episodes, generated_goals
 from taksie_learning.checkpoint import CheckpointError
 from taksie_learning.cli import DEVICES, int_tuple, resolve_device
 from taksie_learning.images import resize_frames
 from taksie_learning.training import STATE_FILE, Run, ema_update, finish
 
-from .data import MOTION_STATE_DIM, STATE_DIM, WindowConfig, augment, chunks, extend, robot_state, sample_windows, tcp_motions
+from .data import (MOTION_STATE_DIM, STATE_DIM, WindowConfig, augment, chunks, extend, robot_state, sample_windows,
+                   swap_generated, tcp_motions)
 from .model import (OBJECTIVES, DiffusionPolicy, PolicyConfig, action_loss, build_policy, images_to_input, load_policy,
                     save_policy, training_scheduler)
 
@@ -85,16 +89,19 @@ class Demos:
     text: list  # per episode (text_dim,) pooled instruction embedding, or None
     states: list  # per episode float32 (T', STATE_DIM) robot state, extended
     wrist: list | None = None  # per episode uint8 (T', W, W, 3) hand camera frames, extended
+    generated: list | None = None  # per episode uint8 (J, S, S, 3) generated subgoals, or None
+    segments: list | None = None  # per episode (J, 2) [start, end) frames each subgoal covers, or None
 
     @property
     def lengths(self) -> list:
         return [len(f) for f in self.frames]
 
 
-def prepare_episode(ep, size: int, window: WindowConfig, wrist_size: int = 0, motion: bool = False) -> dict:
+def prepare_episode(ep, size: int, window: WindowConfig, wrist_size: int = 0, motion: bool = False,
+                    goals: generated_goals.DemoGoals | None = None) -> dict:
     """What training keeps of one episode: frames at the model's sizes, extended by k_delta;
     with ``motion`` the robot state holds the TCP's motion over the last step (none while the
-    final state is held)."""
+    final state is held); with ``goals`` its generated subgoals at the model's size."""
     frames, actions = extend(resize_frames(ep.frames, size), ep.actions, window.k_delta)
     state = robot_state(ep.joints[:, :7], ep.gripper, tcp_motions(ep.ee_pose) if motion else None)
     held = state[-1:].copy()
@@ -105,27 +112,38 @@ def prepare_episode(ep, size: int, window: WindowConfig, wrist_size: int = 0, mo
         if ep.wrist is None:
             raise episodes.EpisodeError(f'{ep.name}: the policy reads the hand camera, the bag has none')
         wrist = extend(resize_frames(ep.wrist, wrist_size), ep.actions, window.k_delta)[0]
+    if goals is not None and goals.segments[-1, 1] > len(ep.frames):
+        raise episodes.EpisodeError(f'{ep.name}: its generated subgoals cover frames up to {goals.segments[-1, 1]}, '
+                                    f'the demo has {len(ep.frames)} (made from another recording?)')
     return {'frames': frames, 'actions': actions, 'wrist': wrist, 'instruction': ep.instruction,
-            'states': np.concatenate([state, np.repeat(held, window.k_delta, axis=0)])}
+            'states': np.concatenate([state, np.repeat(held, window.k_delta, axis=0)]),
+            'generated': None if goals is None else resize_frames(goals.images, size),
+            'segments': None if goals is None else goals.segments}
 
 
 def collect(items: list, text=None) -> Demos:
     """:class:`Demos` from :func:`prepare_episode` outputs; ``text`` pools the instructions."""
     pooled = text.pooled([it['instruction'] for it in items]).numpy() if text is not None and items else None
-    wrist = [it['wrist'] for it in items]
+    wrist, segments = [it['wrist'] for it in items], [it.get('segments') for it in items]
+    have_goals = any(s is not None for s in segments)
     return Demos([it['frames'] for it in items], [it['actions'] for it in items],
                  [pooled[i] if pooled is not None else None for i in range(len(items))],
-                 [it['states'] for it in items], None if all(w is None for w in wrist) else wrist)
+                 [it['states'] for it in items], None if all(w is None for w in wrist) else wrist,
+                 [it.get('generated') for it in items] if have_goals else None, segments if have_goals else None)
 
 
-def batch(model, demos: Demos, rows: np.ndarray, window: WindowConfig, gen: torch.Generator | None):
+def batch(model, demos: Demos, rows: np.ndarray, window: WindowConfig, gen: torch.Generator | None,
+          generated: np.ndarray | None = None):
     """(observation embedding, action chunks) for (episode, start, goal) rows on the model's
-    device; augmented (on the CPU) if gen."""
+    device; augmented (on the CPU) if gen. Where ``generated`` is set, goal indexes the episode's
+    generated subgoals instead of its frames."""
     device = model.action_mean.device
     obs = images_to_input(np.stack([demos.frames[e][s] for e, s, _ in rows]))
     goal = None
     if model.config.goal == 'image':
-        goal = images_to_input(np.stack([demos.frames[e][g] for e, _, g in rows]))
+        flags = np.zeros(len(rows), bool) if generated is None else generated
+        goal = images_to_input(np.stack([demos.generated[e][g] if f else demos.frames[e][g]
+                                         for (e, _, g), f in zip(rows, flags)]))
     if gen is not None:
         obs, goal = augment(obs, goal, gen, goal_blur=window.goal_blur)
     text = None
@@ -196,15 +214,19 @@ def initial_policy(directory: Path, pcfg: PolicyConfig) -> DiffusionPolicy:
 
 def train(demos: Demos, held_out: Demos | None, cfg: TrainConfig, pcfg: PolicyConfig, window: WindowConfig,
           out: Path, *, progress: bool = True, device: torch.device = torch.device('cpu'),
-          init: Path | None = None) -> dict:
+          init: Path | None = None, generated_goals_file: Path | None = None) -> dict:
     """Trains (or resumes) a run in ``out``; ``init``: a checkpoint directory of ``pcfg``'s
-    architecture whose weights and statistics a fresh run starts from."""
+    architecture whose weights and statistics a fresh run starts from; ``generated_goals_file``:
+    where ``demos.generated`` came from (window.generated_share > 0 needs them)."""
+    if window.generated_share and demos.segments is None:
+        raise ValueError('generated_share > 0 needs demos with generated subgoals (--generated-goals)')
     out = Path(out)
     run_dir = out / 'train'
     torch.manual_seed(cfg.seed)
     run = Run(run_dir / STATE_FILE, {'train': asdict(cfg)}, seed=cfg.seed)
     run.require('window', asdict(window))
     run.require('init', None if init is None else str(init))
+    run.require('generated_goals', None if generated_goals_file is None else str(generated_goals_file))
     if run.resumed:
         model, ema = load_policy(run_dir), load_policy(run_dir / 'ema')
         if model.config != pcfg:
@@ -234,8 +256,10 @@ def train(demos: Demos, held_out: Demos | None, cfg: TrainConfig, pcfg: PolicyCo
                     'noise MSE' if pcfg.objective == 'diffusion' else 'chunk L1')
 
     for step in run.steps(cfg.steps, save, every=cfg.checkpoint_every, desc='policy', progress=progress):
-        rows = sample_windows(demos.lengths, cfg.batch, window, run.rng)
-        obs, acts = batch(model, demos, rows, window, run.gen)
+        rows, generated = sample_windows(demos.lengths, cfg.batch, window, run.rng), None
+        if window.generated_share:
+            rows, generated = swap_generated(rows, demos.segments, window.generated_share, run.rng)
+        obs, acts = batch(model, demos, rows, window, run.gen, generated)
         loss = action_loss(model, sched, obs, acts, generator=run.gen)
         for group in opt.param_groups:
             group['lr'] = learning_rate(cfg, step)
@@ -258,7 +282,7 @@ def train(demos: Demos, held_out: Demos | None, cfg: TrainConfig, pcfg: PolicyCo
             'demos': len(demos.frames), 'held_out': len(held_out.frames) if held_out else 0}
 
 
-def main(argv=None) -> int:
+def parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     episodes.add_arguments(ap)
     ap.add_argument('--out', type=Path, required=True)
@@ -294,6 +318,11 @@ def main(argv=None) -> int:
     ap.add_argument('--goal-blur', type=float, default=WindowConfig.goal_blur,
                     help='share of goal images blurred (a Gaussian of 0.5-1.5 px), as generated subgoals are soft '
                          '(default %(default)s)')
+    ap.add_argument('--generated-goals', type=Path, metavar='FILE',
+                    help='the generator\'s subgoals for these demos (taksie_generator cache_goals)')
+    ap.add_argument('--generated-share', type=float, default=WindowConfig.generated_share,
+                    help='share of windows whose goal is the generated subgoal of the stretch they start in '
+                         '(needs --generated-goals; default %(default)s)')
     ap.add_argument('--val-every', type=int, default=TrainConfig.val_every)
     ap.add_argument('--checkpoint-every', type=int, default=TrainConfig.checkpoint_every)
     ap.add_argument('--device', choices=DEVICES, default='auto', help='where to train (auto: CUDA if present)')
@@ -304,6 +333,11 @@ def main(argv=None) -> int:
                     help='start from this checkpoint (config.json + model.safetensors) instead of from scratch: '
                          'its weights and action statistics; the architecture flags must match it')
     ap.add_argument('--no-progress', action='store_true')
+    return ap
+
+
+def main(argv=None) -> int:
+    ap = parser()
     args = ap.parse_args(argv)
     if args.threads < 0:
         ap.error('--threads must be >= 0')
@@ -319,15 +353,20 @@ def main(argv=None) -> int:
                             control_rate=args.rate)
         window = WindowConfig(k_min=args.k_min, k_max=args.k_max, k_delta=args.k_delta, chunk=pcfg.chunk,
                               final_share=args.final_share, first_share=args.first_share,
-                              goal_blur=args.goal_blur)
+                              goal_blur=args.goal_blur, generated_share=args.generated_share)
+        if bool(args.generated_goals) != bool(args.generated_share):
+            raise ValueError('--generated-goals and --generated-share > 0 go together')
+        cache = generated_goals.load(args.generated_goals)[0] if args.generated_goals else {}
         device = resolve_device(args.device)
         if args.init is not None:
             initial_policy(args.init, pcfg)  # before the minutes of loading the bags
         train_items, val_items = episodes.from_arguments(
             args, log=lambda m: print(m, file=sys.stderr),
             transform=lambda ep: prepare_episode(ep, args.size, window, args.wrist,
-                                                 pcfg.state_dim == MOTION_STATE_DIM))
-    except (episodes.EpisodeError, CheckpointError, ValueError, OSError) as err:
+                                                 pcfg.state_dim == MOTION_STATE_DIM, cache.get(ep.name)))
+        if cache and not any(it['segments'] is not None for it in train_items):
+            raise ValueError(f'{args.generated_goals}: none of the training demos under {args.bags} is in it')
+    except (episodes.EpisodeError, CheckpointError, generated_goals.GoalCacheError, ValueError, OSError) as err:
         ap.exit(1, f'train: error: {err}\n')
     text = None
     if args.goal == 'language':
@@ -336,7 +375,8 @@ def main(argv=None) -> int:
     demos = collect(train_items, text)
     held_out = collect(val_items, text) if val_items else None
     return finish(ap, lambda: train(demos, held_out, cfg, pcfg, window, args.out,
-                                    progress=not args.no_progress, device=device, init=args.init))
+                                    progress=not args.no_progress, device=device, init=args.init,
+                                    generated_goals_file=args.generated_goals))
 
 
 if __name__ == '__main__':

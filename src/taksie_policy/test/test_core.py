@@ -3,7 +3,7 @@ import pytest
 
 from taksie_common import geometry
 from taksie_policy.core import SafetyConfig, UnsafeAction, safe_target
-from taksie_policy.data import WindowConfig, augment, chunks, extend, gaussian_blur, sample_windows
+from taksie_policy.data import WindowConfig, augment, chunks, extend, gaussian_blur, sample_windows, swap_generated
 
 import torch
 
@@ -117,6 +117,25 @@ def test_a_share_of_windows_starts_where_every_rollout_starts():
     assert np.array_equal(rows[~first], before[~first])
     with pytest.raises(ValueError, match='first_share'):
         WindowConfig(first_share=-0.1)
+
+
+def test_generated_windows_start_inside_the_stretch_their_subgoal_was_made_for():
+    segments = [np.array([[0, 10], [10, 40], [40, 55]]), None, np.array([[0, 30]])]
+    rows = sample_windows([60, 80, 35], 4000, WindowConfig(), np.random.default_rng(0))
+    swapped, generated = swap_generated(rows, segments, 0.3, np.random.default_rng(1))
+    assert 0.25 < generated.mean() < 0.35
+    assert np.array_equal(swapped[~generated], rows[~generated])
+    assert not np.any(swapped[generated, 0] == 1)  # episode 1 has no generated subgoals
+    for e, start, j in swapped[generated]:
+        lo, hi = segments[e][j]
+        assert lo <= start < hi
+    # a start's chance follows the stretch's length: the 30-frame stretch is drawn most
+    first = swapped[generated & (swapped[:, 0] == 0)]
+    assert np.bincount(first[:, 2], minlength=3).argmax() == 1
+    with pytest.raises(ValueError, match='no episode'):
+        swap_generated(rows, [None, None, None], 0.3, np.random.default_rng(1))
+    with pytest.raises(ValueError, match='generated_share'):
+        WindowConfig(generated_share=1.5)
 
 
 def test_observation_and_goal_get_the_same_augmentation():

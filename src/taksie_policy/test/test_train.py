@@ -1,4 +1,5 @@
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -8,8 +9,8 @@ from safetensors.torch import load_file
 from taksie_learning.checkpoint import CheckpointError
 
 from taksie_policy.data import WindowConfig
-from taksie_policy.model import PolicyConfig, load_policy
-from taksie_policy.train import Demos, TrainConfig, learning_rate, train
+from taksie_policy.model import PolicyConfig, build_policy, load_policy
+from taksie_policy.train import Demos, TrainConfig, batch, learning_rate, train
 
 from conftest import TINY
 
@@ -62,6 +63,27 @@ def test_a_stopped_and_resumed_run_is_the_uninterrupted_run(tmp_path):
     train(demos(3, 0), None, cfg, pcfg, window, tmp_path / 'split', progress=False)
     whole, split = load_policy(tmp_path / 'whole' / 'train'), load_policy(tmp_path / 'split' / 'train')
     assert all(torch.equal(a, b) for a, b in zip(whole.parameters(), split.parameters()))
+
+
+def test_trains_on_generated_subgoals_and_records_their_file(tmp_path):
+    pcfg, window = PolicyConfig(**TINY, state_dim=8), WindowConfig(chunk=4, generated_share=0.5)
+    cfg = TrainConfig(steps=4, batch=8, val_every=2, val_windows=16, checkpoint_every=2)
+    d = demos(3, 0)
+    with pytest.raises(ValueError, match='generated'):
+        train(d, None, cfg, pcfg, window, tmp_path / 'none', progress=False)
+    rng = np.random.default_rng(2)
+    d.generated = [rng.integers(0, 256, (2, 16, 16, 3), dtype=np.uint8), None, None]
+    d.segments = [np.array([[0, 12], [12, 29]]), None, None]
+    rows, flags = np.array([[0, 3, 1], [0, 3, 1]]), np.array([True, False])
+    with torch.no_grad():
+        obs = batch(build_policy(pcfg).eval(), d, rows, window, None, flags)[0]
+    assert not torch.allclose(obs[0], obs[1])  # the generated subgoal 1, then frame 1 of the demo
+    result = train(d, demos(1, 1), cfg, pcfg, window, tmp_path / 'run', progress=False,
+                   generated_goals_file=Path('goals.safetensors'))
+    assert result['step'] == 4 and np.isfinite(result['val'])
+    with pytest.raises(CheckpointError, match='generated_goals'):
+        train(d, None, TrainConfig(**{**cfg.__dict__, 'steps': 6}), pcfg, window, tmp_path / 'run',
+              progress=False, generated_goals_file=Path('other.safetensors'))
 
 
 def test_cosine_schedule_warms_up_peaks_and_decays_to_zero():
