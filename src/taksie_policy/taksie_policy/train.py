@@ -112,8 +112,8 @@ def prepare_episode(ep, size: int, window: WindowConfig, wrist_size: int = 0, mo
         if ep.wrist is None:
             raise episodes.EpisodeError(f'{ep.name}: the policy reads the hand camera, the bag has none')
         wrist = extend(resize_frames(ep.wrist, wrist_size), ep.actions, window.k_delta)[0]
-    if goals is not None and goals.segments[-1, 1] > len(ep.frames):
-        raise episodes.EpisodeError(f'{ep.name}: its generated subgoals cover frames up to {goals.segments[-1, 1]}, '
+    if goals is not None and goals.segments[-1, 1] >= len(ep.frames):
+        raise episodes.EpisodeError(f'{ep.name}: its generated subgoals reach frame {goals.segments[-1, 1]}, '
                                     f'the demo has {len(ep.frames)} (made from another recording?)')
     return {'frames': frames, 'actions': actions, 'wrist': wrist, 'instruction': ep.instruction,
             'states': np.concatenate([state, np.repeat(held, window.k_delta, axis=0)]),
