@@ -72,6 +72,7 @@ def main(argv=None) -> int:
     todo = [b for b in bags if b.name not in done]
     print(f'cache_goals: {len(bags)} bags, {len(done)} already in {args.out}', file=sys.stderr)
     demos = episodes.iter_all(args.bags, episodes.EpisodeTopics.parse(args.topic), rate=args.rate,
+                              cache=None if args.no_cache else episodes.CACHE,
                               log=lambda m: print(m, file=sys.stderr), workers=args.decode_workers)
     with tqdm(total=len(todo), desc='subgoals', disable=args.no_progress) as bar:
         for demo in demos:
