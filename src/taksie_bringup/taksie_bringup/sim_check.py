@@ -317,7 +317,8 @@ def make_planner(args, encoder) -> SubgoalPlanner:
     """The generator's planner for ``--goals generated``, as the generator node builds it."""
     model = load_generator(args.generator)
     return SubgoalPlanner(model, encoder, text_encoder_for(model.config), SamplingConfig(
-        steps=args.generator_steps, text_scale=args.text_scale, image_scale=args.image_scale))
+        steps=args.generator_steps, text_scale=args.text_scale, image_scale=args.image_scale,
+        seed=args.generator_seed))
 
 
 def _init_worker(args) -> None:
@@ -385,6 +386,9 @@ def parser() -> argparse.ArgumentParser:
                     help='generated goals: the subgoal generator checkpoint (trained with --encoder)')
     ap.add_argument('--generator-steps', type=int, default=SamplingConfig.steps,
                     help='generated goals: DDIM steps per subgoal, as the generator node\'s steps')
+    ap.add_argument('--generator-seed', type=int, default=SamplingConfig.seed,
+                    help='generated goals: seed of the first subgoal (subgoal i uses seed + i), as the '
+                         'generator node\'s seed')
     ap.add_argument('--text-scale', type=float, default=SamplingConfig.text_scale,
                     help='generated goals: text guidance scale, as the generator node\'s text_scale')
     ap.add_argument('--image-scale', type=float, default=SamplingConfig.image_scale,

@@ -52,11 +52,27 @@ def make_scheduler(config: GeneratorConfig) -> DDIMScheduler:
                          timestep_spacing='trailing')
 
 
+CHANGE_THRESHOLD = 0.1  # in [-1, 1] units (13 of 255): a pixel the subgoal changes
+
+
+def change_weights(target: torch.Tensor, current: torch.Tensor, weight: float, size: int) -> torch.Tensor:
+    """Per-pixel loss weights ``(B, 1, size, size)``: ``1 + weight`` where the subgoal image
+    ``target`` differs from the ``current`` one (both ``(B, 3, H, W)`` in [-1, 1]) by more than
+    :data:`CHANGE_THRESHOLD` in any channel (the arm, the hand and what they move), 1 elsewhere;
+    area-averaged to the diffusion space's ``size``."""
+    changed = ((target - current).abs().amax(dim=1, keepdim=True) > CHANGE_THRESHOLD).to(target.dtype)
+    w = 1.0 + weight * changed
+    return w if w.shape[-1] == size else F.interpolate(w, size=(size, size), mode='area')
+
+
 def diffusion_loss(eps_fn: EpsFn, scheduler: DDIMScheduler, target: torch.Tensor, current: torch.Tensor,
                    text_tokens: torch.Tensor, text_mask: torch.Tensor, history: torch.Tensor,
-                   history_len: torch.Tensor, *, generator: torch.Generator | None = None) -> torch.Tensor:
+                   history_len: torch.Tensor, *, generator: torch.Generator | None = None,
+                   weights: torch.Tensor | None = None) -> torch.Tensor:
     """MSE of the network's prediction (noise, velocity or image, as the scheduler's
-    ``prediction_type``) on ``target (B, 3, H, W)`` in [-1, 1] at uniformly drawn timesteps.
+    ``prediction_type``) on ``target (B, C, H, W)`` at uniformly drawn timesteps; with ``weights``
+    (broadcastable to it, e.g. :func:`change_weights`) the weighted mean, so the loss keeps its
+    scale.
 
     Apply :func:`taksie_generator.model.condition_dropout` to the conditioning first.
     """
@@ -71,7 +87,11 @@ def diffusion_loss(eps_fn: EpsFn, scheduler: DDIMScheduler, target: torch.Tensor
         goal = scheduler.get_velocity(target, noise, t)
     else:
         goal = target
-    return F.mse_loss(eps_fn(noisy, t, current, text_tokens, text_mask, history, history_len), goal)
+    error = (eps_fn(noisy, t, current, text_tokens, text_mask, history, history_len) - goal) ** 2
+    if weights is None:
+        return error.mean()
+    weights = weights.expand_as(error)
+    return (weights * error).sum() / weights.sum()
 
 
 def combine_guidance(e_uncond: torch.Tensor, e_image: torch.Tensor, e_full: torch.Tensor, *,

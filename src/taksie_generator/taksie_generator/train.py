@@ -37,7 +37,7 @@ from taksie_learning.training import STATE_FILE, Run, ema_update, finish
 from .data import all_frames, history_batch, keyframe_pairs
 from .model import (PREDICTION_TYPES, GeneratorConfig, build_generator, condition_dropout, images_to_tensor,
                     load_generator, save_generator)
-from .sampling import diffusion_loss, make_scheduler, sample
+from .sampling import change_weights, diffusion_loss, make_scheduler, sample
 
 @dataclass(frozen=True)
 class TrainConfig:
@@ -55,8 +55,15 @@ class TrainConfig:
     # EMA of the weights (0: none; the published checkpoint is then the raw weights, as for the
     # generators trained before 22 December). Diffusion models sample from averaged weights.
     ema: float = 0.0
+    # stage 2: extra loss weight on the pixels the subgoal changes (sampling.change_weights; 0:
+    # the plain mean, as every generator before 24 December)
+    change_weight: float = 0.0
 
     def __post_init__(self):
+        if not (self.change_weight >= 0.0 and np.isfinite(self.change_weight)):
+            raise ValueError(f'change_weight = {self.change_weight!r} must be a finite number >= 0')
+        if self.change_weight and self.stage == 1:
+            raise ValueError('change_weight: stage 1 has no current image to compare the target with')
         if not 0.0 <= self.ema < 1.0:
             raise ValueError(f'ema = {self.ema!r} must lie in [0, 1)')
         if self.stage not in (1, 2):
@@ -175,13 +182,16 @@ def train(data: Data, cfg: TrainConfig, gcfg: GeneratorConfig, out: Path, *, nul
                           progress=progress):
         target, current, tokens, mask, history, history_len = batch_tensors(
             data, cfg, gcfg, run.rng, null, pairs, frames_index)
+        weights = None
+        if cfg.stage == 2 and cfg.change_weight:
+            weights = change_weights(target, current, cfg.change_weight, model.space_shape[-1])
         target = model.encode(target)
         current = model.encode(current) if cfg.stage == 2 else torch.zeros_like(target)
         if cfg.stage == 2:
             d = condition_dropout(tokens, mask, current, null[0], null[1], p=cfg.dropout, generator=run.gen)
             tokens, mask, current = d.text_tokens, d.text_mask, d.current
         loss = diffusion_loss(model, scheduler, target, current, tokens, mask, history, history_len,
-                              generator=run.gen)
+                              generator=run.gen, weights=weights)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
@@ -212,6 +222,9 @@ def main(argv=None) -> int:
     ap.add_argument('--ema', type=float, default=TrainConfig.ema,
                     help='decay of an exponential moving average of the weights, published instead of the raw '
                          'weights (e.g. 0.999; default %(default)s: none)')
+    ap.add_argument('--change-weight', type=float, default=TrainConfig.change_weight,
+                    help='stage 2: extra loss weight on the pixels the subgoal changes from the current image '
+                         '(the arm, the hand, what they move); default %(default)s: the plain mean')
     ap.add_argument('--seed', type=int, default=0)
     ap.add_argument('--sample-every', type=int, default=500)
     ap.add_argument('--checkpoint-every', type=int, default=500)
@@ -234,7 +247,8 @@ def main(argv=None) -> int:
         cfg = TrainConfig(stage=args.stage, steps=args.steps, batch=args.batch, lr=args.lr,
                           seed=args.seed, sample_every=args.sample_every,
                           checkpoint_every=args.checkpoint_every, keyframe_rule=args.keyframe_rule,
-                          interval=args.interval, ema=args.ema)
+                          interval=args.interval, ema=args.ema,
+                          change_weight=args.change_weight)
         encoder = representation.load_encoder(args.encoder)
         prediction = {} if args.prediction is None else {'prediction_type': args.prediction}
         if args.init is not None and args.prediction is not None:

@@ -6,8 +6,8 @@ import pytest
 import torch
 
 from taksie_generator.model import PREDICTION_TYPES, SubgoalGenerator, load_generator, save_generator
-from taksie_generator.sampling import (combine_guidance, diffusion_loss, make_scheduler, negative_prompt,
-                                       sample)
+from taksie_generator.sampling import (CHANGE_THRESHOLD, change_weights, combine_guidance, diffusion_loss,
+                                       make_scheduler, negative_prompt, sample)
 
 
 def conditioning(config, b=2, seed=0):
@@ -111,6 +111,39 @@ def test_diffusion_loss_trains(tiny_config, kind):
         losses.append(loss.item())
     assert np.isfinite(losses).all()
     assert np.mean(losses[-10:]) < np.mean(losses[:10])
+
+
+def test_change_weights_mark_the_pixels_the_subgoal_changes():
+    current = torch.zeros(2, 3, 8, 8)
+    target = current.clone()
+    target[0, 1, 2:4, 5:7] = 2 * CHANGE_THRESHOLD  # one channel is enough
+    target[1, :, 0, 0] = CHANGE_THRESHOLD / 2  # below the threshold: unchanged
+    w = change_weights(target, current, 3.0, 8)
+    assert w.shape == (2, 1, 8, 8)
+    assert torch.equal(w[0, 0, 2:4, 5:7], torch.full((2, 2), 4.0)) and w[0].sum() == 64 + 3 * 4
+    assert torch.equal(w[1], torch.ones(1, 8, 8))
+    small = change_weights(target, current, 3.0, 4)  # a latent space at a quarter of the pixels
+    assert small.shape == (2, 1, 4, 4) and torch.isclose(small[0].mean(), w[0].mean())
+
+
+def test_the_weighted_loss_is_the_plain_mean_under_uniform_weights_and_follows_the_weights(tiny_config):
+    model = SubgoalGenerator(tiny_config)
+    sched = make_scheduler(tiny_config)
+    cond = conditioning(tiny_config)
+    from taksie_generator.model import images_to_tensor
+    current = images_to_tensor(cond['current'])
+    args = (model, sched, current.flip(-1), current, cond['text_tokens'], cond['text_mask'], cond['history'],
+            cond['history_len'])
+
+    def loss(weights=None):
+        with torch.no_grad():
+            return diffusion_loss(*args, generator=torch.Generator().manual_seed(0), weights=weights)
+
+    s = tiny_config.image_size
+    assert torch.isclose(loss(torch.full((2, 1, s, s), 5.0)), loss())
+    left = torch.zeros(2, 1, s, s)
+    left[..., : s // 2] = 1.0
+    assert not torch.isclose(loss(left), loss())
 
 
 @pytest.mark.parametrize('kind', ['v_prediction', 'epsilon'])

@@ -11,7 +11,9 @@ from conftest import TINY
 
 
 @pytest.mark.parametrize('bad', [dict(stage=3), dict(steps=0), dict(batch=0), dict(sample_steps=0),
-                                 dict(keyframe_rule='random'), dict(interval=0), dict(ema=1.0)])
+                                 dict(keyframe_rule='random'), dict(interval=0), dict(ema=1.0),
+                                 dict(change_weight=-1.0), dict(change_weight=float('nan')),
+                                 dict(change_weight=2.0, stage=1)])
 def test_bad_training_options_name_the_field(bad):
     with pytest.raises(ValueError, match=next(iter(bad))):
         TrainConfig(**bad)
@@ -60,3 +62,15 @@ def test_with_an_ema_the_published_weights_are_the_average_and_resume_exactly(tm
     train(tiny_data(), cfg, tiny_config, tmp_path / 'resumed', null=NULL, progress=False)
     again = load_file(str(tmp_path / 'resumed' / 'train' / 'ema' / 'model.safetensors'))
     assert all(torch.equal(avg[k], again[k]) for k in avg)
+
+
+def test_a_change_weight_changes_what_is_learned(tmp_path, tiny_config):
+    """The same run with the changed pixels weighted ends at other weights (and a finite loss)."""
+    cfg = TrainConfig(stage=2, steps=3, batch=4, checkpoint_every=3, sample_every=3, sample_steps=2)
+    plain = train(tiny_data(), cfg, tiny_config, tmp_path / 'plain', null=NULL, progress=False)
+    weighted = train(tiny_data(), TrainConfig(**{**cfg.__dict__, 'change_weight': 3.0}), tiny_config,
+                     tmp_path / 'weighted', null=NULL, progress=False)
+    assert np.isfinite(weighted['loss']) and weighted['loss'] != plain['loss']
+    a = load_file(str(tmp_path / 'plain' / 'train' / 'model.safetensors'))
+    b = load_file(str(tmp_path / 'weighted' / 'train' / 'model.safetensors'))
+    assert any(not torch.equal(a[k], b[k]) for k in a)
