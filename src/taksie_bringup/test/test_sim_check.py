@@ -144,3 +144,14 @@ def test_counts_carry_wilson_intervals():
     assert (c['successes'], c['rollouts'], c['rate']) == (8, 10, 0.8)
     assert c['ci95'] == [pytest.approx(0.49, abs=1e-3), pytest.approx(0.943, abs=1e-3)]
     assert np.isclose(counts([])['rate'], 0.0)
+
+
+def test_the_generated_goals_planner_samples_with_the_options_settings(tmp_path):
+    from taksie_bringup.sim_check import make_planner
+    from taksie_generator.model import GeneratorConfig, build_generator, save_generator
+    save_generator(tmp_path, build_generator(GeneratorConfig(
+        image_size=16, block_out_channels=(16, 32), attention_levels=(False, True), heads=2, norm_num_groups=8,
+        text_dim=384, cross_attention_dim=16, feature_dim=6, progress_dim=8, gru_layers=1, num_train_timesteps=100)))
+    args = SimpleNamespace(generator=tmp_path, generator_steps=3, text_scale=1.2, image_scale=1.1, generator_seed=1000)
+    s = make_planner(args, SimpleNamespace(dim=6)).sampling
+    assert (s.steps, s.text_scale, s.image_scale, s.seed) == (3, 1.2, 1.1, 1000)
