@@ -67,17 +67,13 @@ def main(argv=None) -> int:
                 raise ValueError(f'{args.out} was made with {before}, this run asks for {made}; '
                                  'use another --out')
         bags = episodes.find_bags(args.bags)
+        demos = episodes.iter_arguments(args, log=lambda m: print(m, file=sys.stderr), skip=set(done))
     except (generated_goals.GoalCacheError, CheckpointError, episodes.EpisodeError, ValueError, OSError) as err:
         ap.exit(1, f'cache_goals: error: {err}\n')
     todo = [b for b in bags if b.name not in done]
     print(f'cache_goals: {len(bags)} bags, {len(done)} already in {args.out}', file=sys.stderr)
-    demos = episodes.iter_all(args.bags, episodes.EpisodeTopics.parse(args.topic), rate=args.rate,
-                              cache=None if args.no_cache else episodes.CACHE,
-                              log=lambda m: print(m, file=sys.stderr), workers=args.decode_workers)
     with tqdm(total=len(todo), desc='subgoals', disable=args.no_progress) as bar:
         for demo in demos:
-            if demo.name in done:
-                continue
             done[demo.name] = demo_goals(planner, demo)
             bar.update()
             if bar.n % args.save_every == 0:

@@ -183,7 +183,7 @@ def train(data: Data, cfg: TrainConfig, gcfg: GeneratorConfig, out: Path, *, nul
         target, current, tokens, mask, history, history_len = batch_tensors(
             data, cfg, gcfg, run.rng, null, pairs, frames_index)
         weights = None
-        if cfg.stage == 2 and cfg.change_weight:
+        if cfg.change_weight:  # stage 2 only (TrainConfig refuses it at stage 1)
             weights = change_weights(target, current, cfg.change_weight, model.space_shape[-1])
         target = model.encode(target)
         current = model.encode(current) if cfg.stage == 2 else torch.zeros_like(target)

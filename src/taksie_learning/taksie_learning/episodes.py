@@ -350,11 +350,11 @@ def warm_cache(bags: list, topics: EpisodeTopics = EpisodeTopics(), *, rate: flo
 
 
 def iter_all(root: Path, topics: EpisodeTopics = EpisodeTopics(), *, rate: float = contract.CONTROL_RATE,
-             cache: Path | None = CACHE, skip_bad: bool = True, log=print, workers: int = 1):
-    """Episodes of every bag under root, one at a time; a bag that cannot be read is reported and
-    skipped. With ``workers`` > 1 the bags not yet cached are decoded into the cache by that many
-    processes first."""
-    bags = find_bags(root)
+             cache: Path | None = CACHE, skip_bad: bool = True, log=print, workers: int = 1, skip=()):
+    """Episodes of every bag under root but those named in ``skip``, one at a time; a bag that
+    cannot be read is reported and skipped. With ``workers`` > 1 the bags not yet cached are
+    decoded into the cache by that many processes first."""
+    bags = [b for b in find_bags(root) if b.name not in skip]
     if workers > 1 and cache is not None:
         warm_cache(bags, topics, rate=rate, cache=cache, log=log, workers=workers)
     for bag in bags:
@@ -413,15 +413,20 @@ def add_arguments(parser) -> None:
                         help='processes that decode bags not yet in the cache (default %(default)s)')
 
 
+def iter_arguments(args, *, log=print, skip=()):
+    """The episodes of the shared options' bags (:func:`add_arguments`) but those named in
+    ``skip``, one at a time (:func:`iter_all`); the options are checked before the first."""
+    if args.decode_workers < 1:
+        raise ValueError(f'--decode-workers must be at least 1, got {args.decode_workers}')
+    return iter_all(args.bags, EpisodeTopics.parse(args.topic), rate=args.rate,
+                    cache=None if args.no_cache else CACHE, log=log, workers=args.decode_workers, skip=skip)
+
+
 def from_arguments(args, *, log=print, transform=None) -> tuple:
     """(train, held out) episodes as the shared options ask, each passed through ``transform``
     as it is loaded (so that only what a training keeps stays in memory); raises EpisodeError
     when none load."""
-    if args.decode_workers < 1:
-        raise ValueError(f'--decode-workers must be at least 1, got {args.decode_workers}')
-    items = [(ep.name, transform(ep) if transform else ep)
-             for ep in iter_all(args.bags, EpisodeTopics.parse(args.topic), rate=args.rate,
-                                cache=None if args.no_cache else CACHE, log=log, workers=args.decode_workers)]
+    items = [(ep.name, transform(ep) if transform else ep) for ep in iter_arguments(args, log=log)]
     if not items:
         raise EpisodeError(f'no readable demonstration bags under {args.bags}')
     return split_named(items, args.val_fraction)

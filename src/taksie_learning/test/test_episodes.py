@@ -154,6 +154,22 @@ def test_load_all_skips_and_reports_unreadable_bags(tmp_path):
     assert len(messages) == 1 and 'bad' in messages[0]
 
 
+def test_the_shared_options_leave_out_the_bags_named_in_skip_without_reading_them(tmp_path, monkeypatch):
+    import argparse
+    write_bag(tmp_path / 'bags' / 'a')
+    write_bag(tmp_path / 'bags' / 'b')
+    ap = argparse.ArgumentParser()
+    episodes.add_arguments(ap)
+    args = ap.parse_args(['--bags', str(tmp_path / 'bags'), '--no-cache', '--decode-workers', '1'])
+    read = []
+    real = episodes.load
+    monkeypatch.setattr(episodes, 'load', lambda bag, *a, **k: read.append(bag.name) or real(bag, *a, **k))
+    assert [e.name for e in episodes.iter_arguments(args, skip={'a'})] == ['b'] and read == ['b']
+    args.decode_workers = 0
+    with pytest.raises(ValueError, match='--decode-workers'):
+        episodes.iter_arguments(args)
+
+
 def test_a_folder_of_links_to_bags_of_two_sets_is_one_data_set(tmp_path):
     write_bag(tmp_path / 'near' / 'a')
     write_bag(tmp_path / 'far' / 'b')
