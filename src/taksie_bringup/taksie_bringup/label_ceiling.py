@@ -113,7 +113,7 @@ def summary_table(rows: list, title: str) -> str:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
-    episodes.add_arguments(ap)
+    episodes.add_arguments(ap, split=False)
     ap.add_argument('--out', type=Path, default=Path('out/labels'))
     args = ap.parse_args(argv)
     try:

@@ -167,7 +167,7 @@ class OracleStep:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
-    episodes.add_arguments(ap)
+    episodes.add_arguments(ap, split=False)
     ap.add_argument('--demos', type=Path, default=Path('bags/eval'), help='the demos whose scenes are rolled out')
     ap.add_argument('--per-task', type=int, default=2)
     ap.add_argument('--steps', type=int, default=4000)

@@ -39,7 +39,7 @@ def demo_goals(planner: SubgoalPlanner, demo, rule: str = subgoals.GROUND_TRUTH_
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
-    episodes.add_arguments(ap)
+    episodes.add_arguments(ap, split=False)
     ap.add_argument('--out', type=Path, required=True, help='the .safetensors file to write (or resume)')
     ap.add_argument('--encoder', type=Path, default=Path('checkpoints/representation'))
     ap.add_argument('--generator', type=Path, default=Path('checkpoints/generator'))

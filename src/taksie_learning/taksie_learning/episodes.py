@@ -398,16 +398,18 @@ def split_named(items: list, val_fraction: float) -> tuple:
     return [i for n, i in items if n not in held], [i for n, i in items if n in held]
 
 
-def add_arguments(parser) -> None:
-    """The options every command that reads demonstrations shares."""
+def add_arguments(parser, *, split: bool = True) -> None:
+    """The options every command that reads demonstrations shares; ``--val-fraction`` only for
+    the commands that hold episodes out (``split``)."""
     parser.add_argument('--bags', type=Path, default=Path('bags'),
                         help='a bag, or a folder searched for bags (default: bags)')
     parser.add_argument('--topic', action='append', default=[], metavar='KEY=/TOPIC',
                         help='where a stream is in the bags, e.g. image=/rs/color/image_raw/compressed '
                              f'(keys: {", ".join(f.name for f in fields(EpisodeTopics))})')
     parser.add_argument('--rate', type=float, default=contract.CONTROL_RATE, help='episode rate (Hz)')
-    parser.add_argument('--val-fraction', type=float, default=0.1,
-                        help='share of the episodes held out (by a hash of their names)')
+    if split:
+        parser.add_argument('--val-fraction', type=float, default=0.1,
+                            help='share of the episodes held out (by a hash of their names)')
     parser.add_argument('--no-cache', action='store_true', help='decode the bags without the cache')
     parser.add_argument('--decode-workers', type=int, default=2,
                         help='processes that decode bags not yet in the cache (default %(default)s)')
@@ -424,9 +426,9 @@ def iter_arguments(args, *, log=print, skip=()):
 
 def from_arguments(args, *, log=print, transform=None) -> tuple:
     """(train, held out) episodes as the shared options ask, each passed through ``transform``
-    as it is loaded (so that only what a training keeps stays in memory); raises EpisodeError
-    when none load."""
+    as it is loaded (so that only what a training keeps stays in memory; all of them train when
+    the options hold none out: ``add_arguments(split=False)``); raises EpisodeError when none load."""
     items = [(ep.name, transform(ep) if transform else ep) for ep in iter_arguments(args, log=log)]
     if not items:
         raise EpisodeError(f'no readable demonstration bags under {args.bags}')
-    return split_named(items, args.val_fraction)
+    return split_named(items, getattr(args, 'val_fraction', 0.0))

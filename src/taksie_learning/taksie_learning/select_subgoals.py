@@ -28,14 +28,13 @@ PAPER = {'CALVIN': (2.74, 16.4), 'real robot': (1.6, 23.0)}
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
-    episodes.add_arguments(ap)
+    episodes.add_arguments(ap, split=False)
     representation.add_arguments(ap)
     ap.add_argument('--out', type=Path, default=Path('out/subgoals'))
     ap.add_argument('--rule', choices=subgoals.RULES, default=subgoals.GROUND_TRUTH_RULE)
     ap.add_argument('--interval', type=int, default=20, help='fixed rule: frames between subgoals')
     ap.add_argument('--no-plots', action='store_true')
     args = ap.parse_args(argv)
-    args.val_fraction = 0.0  # every episode gets its subgoals
     try:
         encoder = representation.from_arguments(args)
         eps, _ = episodes.from_arguments(args, log=lambda m: print(m, file=sys.stderr))

@@ -170,6 +170,18 @@ def test_the_shared_options_leave_out_the_bags_named_in_skip_without_reading_the
         episodes.iter_arguments(args)
 
 
+def test_commands_that_hold_nothing_out_take_no_val_fraction_and_read_every_demo(tmp_path):
+    import argparse
+    for name in 'abc':
+        write_bag(tmp_path / 'bags' / name)
+    ap = argparse.ArgumentParser()
+    episodes.add_arguments(ap, split=False)
+    with pytest.raises(SystemExit):
+        ap.parse_args(['--val-fraction', '0.5'])
+    train, held = episodes.from_arguments(ap.parse_args(['--bags', str(tmp_path / 'bags'), '--no-cache']))
+    assert sorted(e.name for e in train) == ['a', 'b', 'c'] and held == []
+
+
 def test_a_folder_of_links_to_bags_of_two_sets_is_one_data_set(tmp_path):
     write_bag(tmp_path / 'near' / 'a')
     write_bag(tmp_path / 'far' / 'b')
