@@ -9,6 +9,8 @@ generator:
     text_scale: 1.5  # text guidance s_txt (paper: 2.5)
     image_scale: 1.5  # image guidance s_img (paper: 2.5)
     seed: 0  # subgoal i of an episode samples with seed + i
+    candidates: 1  # samples per subgoal; above 1 the medoid in M is published (K times the sampling)
+    history_merge: 0.0  # M similarity at which a frame replaces the last history point (0: never, the paper's)
     negative_prompts: true  # antonym negative prompts from the task table
     progress: true  # feed the progress history to the GRU (false: the ablation)
     image_topic: "/camera/color/image_raw"

@@ -4,7 +4,10 @@
 the progress history is emptied. Each `next(frame)` appends the frame to the history (the frames at
 which subgoals were generated, as in training: `data.keyframe_pairs`), embeds it with the
 representation M for the GRU, and samples the next subgoal. Subgoal `i` of an episode uses seed
-`seed + i`, so a rerun with the same frames gives the same images.
+`seed + i`, so a rerun with the same frames gives the same images. With `candidates` K > 1 each
+subgoal is the medoid of K samples in M (the one most like the others): the sampler's mode rather
+than one draw of it. With `history_merge` m, a frame at least m similar in M to the history's last
+point replaces it instead of extending the history: a robot standing still adds no progress.
 """
 from __future__ import annotations
 
@@ -16,6 +19,7 @@ import numpy as np
 import torch
 
 from taksie_learning.images import resize_frames
+from taksie_learning.representation import cosine_similarity
 from taksie_learning.text import CLIPText, MiniLMText
 
 from .model import GeneratorConfig, SubgoalGenerator
@@ -33,10 +37,16 @@ class SamplingConfig:
     seed: int = 0
     negative_prompts: bool = True  # antonym negative prompts from the task table (ablation: off)
     progress: bool = True  # the GRU reads the history (ablation "w/o progress encoder": empty history)
+    candidates: int = 1  # samples per subgoal; above 1 the medoid in M is kept
+    history_merge: float | None = None  # similarity in M at which a frame replaces the last history point
 
     def __post_init__(self) -> None:
-        if isinstance(self.steps, bool) or not isinstance(self.steps, int) or self.steps < 1:
-            raise ValueError(f'steps: must be a positive int, got {self.steps!r}')
+        for name in ('steps', 'candidates'):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ValueError(f'{name}: must be a positive int, got {value!r}')
+        if self.history_merge is not None and not (np.isfinite(self.history_merge) and -1 < self.history_merge <= 1):
+            raise ValueError(f'history_merge: must lie in (-1, 1] or be None, got {self.history_merge!r}')
         for name in ('text_scale', 'image_scale'):
             value = getattr(self, name)
             if not np.isfinite(value) or value < 0:
@@ -68,6 +78,15 @@ def check_frame(frame: np.ndarray) -> np.ndarray:
     return frame
 
 
+def medoid(encoder, images: np.ndarray) -> int:
+    """Index of the image of uint8 ``(K, H, W, 3)`` whose embedding in ``encoder`` is the most
+    similar to the others' (summed cosine similarity); 0 for one image."""
+    if len(images) == 1:
+        return 0
+    z = encoder.embed(images)
+    return int(np.argmax(encoder.similarity(z[:, None], z[None]).sum(axis=1)))
+
+
 class SubgoalPlanner:
     """Episode state and sampling around a trained :class:`SubgoalGenerator`.
 
@@ -88,7 +107,8 @@ class SubgoalPlanner:
         self.sampling = sampling or SamplingConfig()
         self.scheduler = make_scheduler(cfg)
         self.instruction: str | None = None
-        self._features: list[np.ndarray] = []
+        self._features: list[np.ndarray] = []  # M of the history's frames
+        self._made = 0  # subgoals made in this episode
         self._tokens = self._negative = None
 
     @property
@@ -98,7 +118,7 @@ class SubgoalPlanner:
     @property
     def count(self) -> int:
         """Subgoals generated in this episode so far."""
-        return len(self._features)
+        return self._made
 
     def begin(self, instruction: str) -> None:
         """Start an episode for ``instruction`` (ValueError when it is empty)."""
@@ -110,7 +130,7 @@ class SubgoalPlanner:
         self._tokens = (tokens[:1], mask[:1])
         self._negative = (tokens[1], mask[1], negative)
         self.instruction = instruction
-        self._features = []
+        self._features, self._made = [], 0
 
     def next(self, frame: np.ndarray, *, interrupt: Callable[[], bool] | None = None) -> Subgoal:
         """The next subgoal from the current camera ``frame`` (uint8 ``(H, W, 3)``, any size).
@@ -124,16 +144,22 @@ class SubgoalPlanner:
         frame = check_frame(frame)
         start = time.perf_counter()
         cfg, s = self.model.config, self.sampling
-        features = self._features + [self.encoder.embed(frame[None])[0].astype(np.float32)]
+        feature = self.encoder.embed(frame[None])[0].astype(np.float32)
+        merge = (s.history_merge is not None and bool(self._features)
+                 and cosine_similarity(feature, self._features[-1]) >= s.history_merge)
+        features = (self._features[:-1] if merge else self._features) + [feature]
         history = np.stack(features[-cfg.max_history:])
         history_len = len(history) if s.progress else 0
-        current = resize_frames(frame[None], cfg.image_size)
+        k = s.candidates
+        current = np.repeat(resize_frames(frame[None], cfg.image_size), k, axis=0)
         tokens, mask = self._tokens
         neg_tokens, neg_mask, negative = self._negative
-        image = sample(self.model, self.scheduler, current, tokens, mask, neg_tokens, neg_mask,
-                       torch.as_tensor(history)[None], torch.tensor([history_len]), steps=s.steps,
-                       text_scale=s.text_scale, image_scale=s.image_scale, seed=s.seed + len(self._features),
-                       interrupt=interrupt)[0].numpy()
-        self._features = features
-        return Subgoal(image, len(features) - 1, self.instruction, negative, history_len,
+        images = sample(self.model, self.scheduler, current, tokens.expand(k, -1, -1), mask.expand(k, -1),
+                        neg_tokens, neg_mask, torch.as_tensor(history)[None].expand(k, -1, -1),
+                        torch.tensor([history_len] * k), steps=s.steps, text_scale=s.text_scale,
+                        image_scale=s.image_scale, seed=s.seed + self._made,
+                        interrupt=interrupt).numpy()
+        image = images[medoid(self.encoder, images)]
+        self._features, self._made = features, self._made + 1
+        return Subgoal(image, self._made - 1, self.instruction, negative, history_len,
                        time.perf_counter() - start)

@@ -50,6 +50,11 @@ PARAMETERS = {
     'text_scale': (_SAMPLING.text_scale, float_param(0.0, 20.0, 'text guidance scale s_txt')),
     'image_scale': (_SAMPLING.image_scale, float_param(0.0, 20.0, 'image guidance scale s_img')),
     'seed': (_SAMPLING.seed, int_param(0, 2 ** 31 - 1, 'subgoal i of an episode samples with seed + i')),
+    'candidates': (_SAMPLING.candidates, int_param(1, 64, 'samples per subgoal; above 1 the medoid in M is '
+                                                         'published (costs about K times the sampling)')),
+    'history_merge': (0.0, float_param(0.0, 1.0, 'similarity in M at which a request\'s frame replaces the '
+                                                 'history\'s last point instead of extending it (0: never, '
+                                                 'the paper\'s history)')),
     'negative_prompts': (_SAMPLING.negative_prompts, text_param('antonym negative prompts from the task table')),
     'progress': (_SAMPLING.progress, text_param('feed the progress history to the GRU (false: the ablation)')),
     'image_topic': (c.CAMERA_IMAGE.topic, text_param('camera image topic')),
@@ -76,8 +81,8 @@ class GeneratorNode(Node):
         self.planner = SubgoalPlanner(
             model, representation.load_encoder(p['encoder']), text_encoder_for(model.config, p['text_encoder']),
             SamplingConfig(steps=p['steps'], text_scale=p['text_scale'], image_scale=p['image_scale'],
-                           seed=p['seed'], negative_prompts=bool(p['negative_prompts']),
-                           progress=bool(p['progress'])))
+                           seed=p['seed'], candidates=p['candidates'], history_merge=p['history_merge'] or None,
+                           negative_prompts=bool(p['negative_prompts']), progress=bool(p['progress'])))
         self.pub_subgoal = self.create_publisher(Image, c.SUBGOAL.topic, profile(c.SUBGOAL))
         self.pub_info = self.create_publisher(String, c.SUBGOAL_INFO.topic, profile(c.SUBGOAL_INFO))
         self.create_subscription(String, c.COMMAND.topic, self._on_command, profile(c.COMMAND))

@@ -18,7 +18,8 @@ from sensor_msgs.msg import Image
 from std_msgs.msg import String
 
 from taksie_common import messages
-from taksie_generator.core import SamplingConfig, SubgoalPlanner
+from taksie_generator import core
+from taksie_generator.core import SamplingConfig, SubgoalPlanner, medoid
 from taksie_generator.model import GeneratorConfig, SubgoalGenerator, save_generator
 from taksie_generator.node import GeneratorNode
 from taksie_generator.sampling import Interrupted
@@ -65,6 +66,51 @@ def test_planner_grows_the_history_and_is_seeded(parts, text):
     planner.begin('push the red block to the left')  # a new episode replays the same images
     assert np.array_equal(planner.next(FRAME).image, a.image)
     assert np.array_equal(planner.next(FRAME).image, b.image)
+
+
+def test_the_medoid_is_the_image_most_like_the_others(parts):
+    _, encoder = parts
+    rng = np.random.default_rng(1)
+    scene = rng.integers(0, 256, (32, 32, 3), dtype=np.uint8)
+    near = [np.clip(scene.astype(int) + rng.integers(-3, 4, scene.shape), 0, 255).astype(np.uint8)
+            for _ in range(3)]
+    outlier = rng.integers(0, 256, scene.shape, dtype=np.uint8)
+    assert medoid(encoder, np.stack([outlier, *near])) in (1, 2, 3)
+    assert medoid(encoder, outlier[None]) == 0
+
+
+def test_candidates_keep_their_medoid_and_grow_the_history_as_one_sample(parts, text, monkeypatch):
+    model, encoder = parts
+    seen = []
+    monkeypatch.setattr(core, 'medoid', lambda enc, images: seen.append(images) or medoid(enc, images))
+    planner = SubgoalPlanner(model, encoder, text, SamplingConfig(steps=2, candidates=4))
+    planner.begin('open the drawer')
+    a = planner.next(FRAME)
+    (images,) = seen
+    assert images.shape == (4, 16, 16, 3) and len({im.tobytes() for im in images}) == 4
+    assert np.array_equal(a.image, images[medoid(encoder, images)])
+    assert (a.index, a.history_len, planner.count) == (0, 1, 1)
+    planner.begin('open the drawer')  # seeded: the same candidates, the same choice
+    assert np.array_equal(planner.next(FRAME).image, a.image)
+    with pytest.raises(ValueError, match='candidates'):
+        SamplingConfig(candidates=0)
+
+
+def test_a_frame_like_the_last_history_point_replaces_it_when_merging(parts, text):
+    model, encoder = parts
+    other = np.random.default_rng(5).integers(0, 256, FRAME.shape, dtype=np.uint8)
+    planner = SubgoalPlanner(model, encoder, text, SamplingConfig(steps=2, history_merge=0.9999))
+    planner.begin('open the drawer')
+    made = [planner.next(frame) for frame in (FRAME, FRAME, other, other)]
+    assert [g.history_len for g in made] == [1, 1, 2, 2]  # a robot standing still adds no progress
+    assert [g.index for g in made] == [0, 1, 2, 3] and planner.count == 4
+    assert not np.array_equal(made[0].image, made[1].image)  # subgoal i still samples with seed + i
+    plain = SubgoalPlanner(model, encoder, text, SamplingConfig(steps=2))
+    plain.begin('open the drawer')
+    assert [plain.next(frame).history_len for frame in (FRAME, FRAME, other, other)] == [1, 2, 3, 4]
+    for bad in (1.5, -1.0, float('nan')):
+        with pytest.raises(ValueError, match='history_merge'):
+            SamplingConfig(history_merge=bad)
 
 
 def test_an_interrupted_subgoal_leaves_the_history_alone(parts, text):
