@@ -110,6 +110,17 @@ def test_sim_check_rolls_the_committed_policy_out_toward_keyframes(tmp_path):
     assert summary['rollouts'] == 2 and set(summary['categories']) == {'drawer', 'led'}
     assert (out / 'summary.png').read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
     assert 0.0 <= summary['ci95'][0] <= summary['rate'] <= summary['ci95'][1] <= 1.0
+    # interrupted after the first rollout, in the middle of writing the second: a rerun resumes
+    lines = (out / 'results.jsonl').read_text().splitlines()
+    (out / 'results.jsonl').write_text(lines[0] + '\n' + lines[1][:20])
+    again = ros2run('taksie_bringup', 'sim_check', '--demos', SAMPLE, '--goals', 'keyframes', '--per-task', '1',
+                    '--tasks', 'turn_on_led,open_drawer', '--steps', '20', '--out', out, '--workers', '2')
+    assert again.returncode == 0 and '1 of 2 rollouts already in' in again.stderr, again.stderr[-2000:]
+    resumed = (out / 'results.jsonl').read_text().splitlines()
+    assert resumed[0] == lines[0] and len(resumed) == 2 and json.loads((out / 'summary.json').read_text())['rollouts'] == 2
+    other = ros2run('taksie_bringup', 'sim_check', '--demos', SAMPLE, '--goals', 'keyframes', '--per-task', '1',
+                    '--tasks', 'turn_on_led,open_drawer', '--steps', '21', '--out', out)
+    assert other.returncode == 1 and 'other options (steps)' in other.stderr
     bad = ros2run('taksie_bringup', 'sim_check', '--demos', SAMPLE, '--tasks', 'open_the_pod_bay_doors')
     assert bad.returncode == 2 and 'unknown task' in bad.stderr
     bad = ros2run('taksie_bringup', 'sim_check', '--demos', SAMPLE, '--delta', '1.5')

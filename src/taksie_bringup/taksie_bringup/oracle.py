@@ -34,7 +34,7 @@ from taksie_policy.model import (OBJECTIVES, PolicyConfig, action_loss, build_po
 from taksie_sim_bridge.core import Bridge, BridgeConfig
 from taksie_sim_bridge.world import CameraSpec
 
-from . import sim_check
+from . import sim_check, sim_report
 
 TASK_NAMES = sorted(tasks.TASKS)
 FEATURES = 3 + 4 + 1 + 7 + 18 + len(TASK_NAMES)
@@ -201,7 +201,7 @@ def main(argv=None) -> int:
     setup = sim_check.Setup(bridge, 'final', OracleStep(model, bridge, safety,
                                                            ChunkExecutor(args.chunk, args.execution, args.horizon)), None, None,
                             args.rollout_steps, safety, True)
-    sim_check.record((sim_check.rollout(setup, demo, None) for demo in test_eps), len(test_eps), args.out,
+    sim_report.record((sim_check.rollout(setup, demo, None) for demo in test_eps), len(test_eps), args.out,
                      'oracle ' + ' '.join(sys.argv[1:] if argv is None else argv))
     return 0
 

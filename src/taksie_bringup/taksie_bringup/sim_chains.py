@@ -33,7 +33,8 @@ from taksie_sim_bridge.core import CommandRejected
 from .evaluation_report import chain_tables, plot_chains
 from .methods import CHAIN_LENGTH
 from .sim_check import (_WORKER, SETTLE_TICKS, Setup, _init_worker, control, generated_goals, operator_step,
-                        write_rows)
+                        renew_bridge)
+from .sim_report import write_rows
 
 
 def operate(s: Setup, task: str, seed: int) -> dict:
@@ -88,11 +89,11 @@ def run_chain(s: Setup, seed: int, length: int = CHAIN_LENGTH) -> dict:
             'success': completed == len(chain), 'subtasks': subtasks}
 
 
-def record_chains(rows, total: int, out: Path, args, command: str) -> list:
-    """Each chain's row written (chains.jsonl) and printed as it comes, then chains.md and
-    chains.png; the rows."""
+def record_chains(rows, total: int, out: Path, args, command: str, before=()) -> list:
+    """Each chain's row written (chains.jsonl, after the rows ``before``) and printed as it
+    comes, then chains.md and chains.png; the rows."""
     done = write_rows(rows, total, out / 'chains.jsonl',
-                      lambda row: f'chain {row["seed"]}: {" > ".join(row["tasks"])}: {row["completed"]} done')
+                      lambda row: f'chain {row["seed"]}: {" > ".join(row["tasks"])}: {row["completed"]} done', before)
     valid = [r for r in done if r['tasks']]
     # the row is TaKSIE's (with the paper's row beside) unless another generator made the subgoals
     name = ('operator' if args.goals == 'operator' else
@@ -105,15 +106,18 @@ def record_chains(rows, total: int, out: Path, args, command: str) -> list:
 
 
 def _run_one(seed: int) -> dict:
+    renew_bridge(_WORKER['setup'])
     started = time.monotonic()
     row = run_chain(_WORKER['setup'], seed)
     row['wall_s'] = round(time.monotonic() - started, 1)
     return row
 
 
-def run(args, command: str) -> None:
-    """The chains of ``args`` (``--chains``, ``--chain-seed``) on ``--workers`` processes."""
+def run(args, command: str, before: dict) -> None:
+    """The chains of ``args`` (``--chains``, ``--chain-seed``) on ``--workers`` processes but those
+    in ``before`` (an interrupted run's rows by seed)."""
     seeds = chains.chain_seeds(args.chains, args.chain_seed)
-    args.out.mkdir(parents=True, exist_ok=True)
+    todo = [s for s in seeds if s not in before]
     with multiprocessing.get_context('spawn').Pool(args.workers, initializer=_init_worker, initargs=(args,)) as pool:
-        record_chains(pool.imap(_run_one, seeds), len(seeds), args.out, args, command)
+        record_chains(pool.imap(_run_one, todo), len(seeds), args.out, args, command,
+                      [before[s] for s in seeds if s in before])

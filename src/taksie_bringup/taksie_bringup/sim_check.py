@@ -22,12 +22,12 @@ label, and success means the detector fired on the way.
 Writes --out/results.jsonl (one line per rollout: success, steps, reflex, the detector's progress
 toward its threshold, closest and final distance of the TCP to the demo's final TCP, the largest
 contact force), --out/summary.json (successes, rollouts and 95 % intervals, overall and per task
-category), --out/summary.md and --out/summary.png (the rates per category).
+category), --out/summary.md and --out/summary.png (the rates per category). A rerun of the same
+options and --out resumes: the rollouts in results.jsonl stay and only the others run.
 """
 from __future__ import annotations
 
 import argparse
-import json
 import multiprocessing
 import sys
 import time
@@ -51,9 +51,9 @@ from taksie_sim_bridge.core import POSE_CONTROLS, Bridge, BridgeConfig, Mode
 from taksie_sim_bridge.impedance import ImpedanceGains
 from taksie_sim_bridge.world import CameraSpec, WristCameraSpec
 
-from taksie_common.report import rate_cell, table, wilson
 
 from .methods import GENERATED, PROGRESS
+from .sim_report import earlier_rows, record
 
 CONTROL_RATE = contract.CONTROL_RATE
 SETTLE_TICKS = 48  # 0.2 s at 240 Hz, as the operator's SETTLE_START
@@ -145,16 +145,19 @@ def control(s: Setup, task: str, goal_for, n: int, final_tcp: np.ndarray | None 
         s.policy.hold(world.gripper_width())  # every rollout starts from the gripper the scene gives
     reference = bridge.tcp_pose() if s.integrate else None
     success, closest, refused, force, progress = False, np.inf, 0, 0.0, 0.0
+    fresh, at_once = True, 0  # subgoals the evaluator found reached on their first frame
     frames, wrists = deque(maxlen=s.image_delay + 1), deque(maxlen=s.image_delay + 1)
     for t in range(n):
         frame = world.render()
         frames.append(frame)
         if s.evaluator is not None and t:  # the evaluator judges the frame the policy is about to see
             verdict = s.evaluator.observe(frame, t / CONTROL_RATE)
+            if fresh and verdict is not None:  # the first judgement of a subgoal: reached already?
+                at_once, fresh = at_once + (verdict.request == 'reached'), False
             nxt = goal_for(goal_index + 1, frame) if verdict and verdict.request and pending is None else None
             pending = (t + s.subgoal_delay, nxt) if nxt is not None else pending
             if pending is not None and t >= pending[0]:
-                goal, goal_index, pending = pending[1], goal_index + 1, None
+                goal, goal_index, pending, fresh = pending[1], goal_index + 1, None, True
                 s.evaluator.set_subgoal(goal)
         pos, quat = bridge.tcp_pose()
         try:
@@ -193,7 +196,8 @@ def control(s: Setup, task: str, goal_for, n: int, final_tcp: np.ndarray | None 
     row = {'task': task, 'category': task_def.category, 'success': success, 'steps': t + 1,
            'progress': round(progress, 3), 'reflex': bridge.errors[0] if bridge.errors else None,
            'reflex_detail': getattr(bridge, 'reflex_detail', None) if bridge.errors else None,
-           'max_force_n': round(force, 1), 'subgoals': goal_index + 1, 'refused': refused}
+           'max_force_n': round(force, 1), 'subgoals': goal_index + 1,
+           'reached_at_once': at_once, 'refused': refused}
     if final_tcp is not None:
         row.update(closest_m=round(closest, 4), final_m=round(float(np.linalg.norm(bridge.tcp_pose()[0] - final_tcp)), 4))
     return row
@@ -228,88 +232,6 @@ def rollout(s: Setup, demo: episodes.Episode, keyframes: np.ndarray | None) -> d
     return {'task': task, 'category': row.pop('category'), 'seed': seed, 'demo': demo.name, **row}
 
 
-def counts(rows: list) -> dict:
-    k, n = sum(r['success'] for r in rows), len(rows)
-    lo, hi = wilson(k, n)
-    return {'successes': k, 'rollouts': n, 'rate': round(k / max(n, 1), 4), 'ci95': [round(lo, 4), round(hi, 4)]}
-
-
-def summary(rows: list, command: str) -> tuple[dict, str]:
-    categories = sorted({r.get('category') or tasks.get(r['task']).category for r in rows})
-    per_cat = {c: [r for r in rows if (r.get('category') or tasks.get(r['task']).category) == c] for c in categories}
-    failed = [r for r in rows if not r['success']]
-    data = dict(counts(rows), command=command,
-                reflexes=sum(bool(r.get('reflex')) for r in rows),
-                median_progress_of_failures=round(float(np.median([r.get('progress', 0.0) for r in failed])), 3)
-                if failed else None,
-                categories={c: counts(v) for c, v in per_cat.items()})
-    closest = [r['closest_m'] for r in rows if 'closest_m' in r]
-    text = [f'`{command}`', '',
-            table(['rollouts', 'success (95 % CI)', 'ended by a reflex', 'median progress of the failures',
-                   'median closest TCP distance to the demo\'s final TCP'],
-                  [[len(rows), rate_cell(data['successes'], len(rows)), data['reflexes'],
-                    data['median_progress_of_failures'], f'{100 * np.median(closest):.1f} cm' if closest else '']]),
-            table(['category', 'success (95 % CI)'], [[c, rate_cell(sum(r['success'] for r in v), len(v))]
-                                                      for c, v in per_cat.items()]),
-            table(['task', 'seed', 'success', 'steps', 'progress', 'reflex', 'closest (cm)'],
-                  [[r['task'], r['seed'], 'yes' if r['success'] else 'no', r.get('steps', ''),
-                    f'{r.get("progress", 0.0):.2f}', r.get('reflex') or '',
-                    f'{100 * r.get("closest_m", float("nan")):.1f}'] for r in rows])]
-    return data, '\n'.join(text)
-
-
-def plot_categories(data: dict, path: Path) -> Path:
-    """The success rate per task category and overall, with 95 % intervals, as a PNG."""
-    import matplotlib
-    matplotlib.use('Agg')
-    import matplotlib.pyplot as plt
-    rows = [(f'{c} ({v["rollouts"]})', v) for c, v in data['categories'].items()]
-    rows.append((f'all ({data["rollouts"]})', data))
-    labels, rates = [r[0] for r in rows], np.array([100 * r[1]['rate'] for r in rows])
-    ci = np.array([r[1]['ci95'] for r in rows]).T * 100
-    fig, ax = plt.subplots(figsize=(6, 0.35 * len(rows) + 1.2))
-    ys = np.arange(len(rows))[::-1]
-    ax.barh(ys, rates, color=['tab:blue'] * (len(rows) - 1) + ['tab:gray'])
-    ax.errorbar(rates, ys, xerr=[rates - ci[0], ci[1] - rates], fmt='none', ecolor='black', capsize=3)
-    ax.set_yticks(ys, labels, fontsize=8)
-    ax.set_xlim(0, 100)
-    ax.set_xlabel('rollouts completed (%, 95 % interval)')
-    ax.set_title(data['command'], fontsize=7, wrap=True)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
-
-
-def write_rows(rows, total: int, path: Path, line) -> list:
-    """Each row appended to the JSON-lines file ``path`` and printed (``line(row)``) as it comes;
-    the rows."""
-    done = []
-    with path.open('w') as f:
-        for i, row in enumerate(rows):
-            done.append(row)
-            f.write(json.dumps(row) + '\n')
-            f.flush()
-            print(f'{i + 1}/{total} {line(row)}', flush=True)
-    return done
-
-
-def record(rows, total: int, out: Path, command: str) -> list:
-    """Each rollout's row written (results.jsonl) and printed as it comes, then the summary
-    (summary.json, summary.md, summary.png: the rates per category); the rows."""
-    done = write_rows(rows, total, out / 'results.jsonl', lambda row: (
-        f'{row["task"]}: {"success" if row["success"] else "failure"} '
-        f'in {row.get("steps")} steps{" (" + row["reflex"] + ")" if row.get("reflex") else ""}, '
-        f'progress {row.get("progress", 0.0):.2f}, closest {row.get("closest_m", float("nan")):.3f} m'))
-    data, text = summary(done, command)
-    (out / 'summary.json').write_text(json.dumps(data, indent=1) + '\n')
-    (out / 'summary.md').write_text(text)
-    if done:
-        plot_categories(data, out / 'summary.png')
-    print(text)
-    return done
-
-
 _WORKER: dict = {}
 
 
@@ -318,7 +240,7 @@ def make_planner(args, encoder) -> SubgoalPlanner:
     model = load_generator(args.generator)
     return SubgoalPlanner(model, encoder, text_encoder_for(model.config), SamplingConfig(
         steps=args.generator_steps, text_scale=args.text_scale, image_scale=args.image_scale,
-        seed=args.generator_seed))
+        seed=args.generator_seed, candidates=args.generator_candidates, history_merge=args.history_merge))
 
 
 def _init_worker(args) -> None:
@@ -343,8 +265,18 @@ def _init_worker(args) -> None:
                              args.subgoal_delay)
 
 
+def renew_bridge(s: Setup) -> None:
+    """A new sim for the next rollout (65 ms): a reset one still carries PyBullet's state from the
+    rollouts before (the same seed's scene settled 6 mm apart after another rollout), so that a
+    rollout's outcome would depend on which worker ran it after which."""
+    config = s.bridge.config
+    s.bridge.close()
+    s.bridge = Bridge(config)
+
+
 def _run_one(demo: episodes.Episode) -> dict:
     s: Setup = _WORKER['setup']
+    renew_bridge(s)
     started = time.monotonic()
     keyframes = (demo.frames[subgoals.select(s.keyframe_rule, s.encoder.embed, demo.frames, s.interval, demo)]
                  if s.goals == 'keyframes' else None)
@@ -359,6 +291,11 @@ def evaluator_settings(goals: str, lam: int | None = None, delta: float | None =
     method = GENERATED if goals == 'generated' else PROGRESS
     return (method['lambda'] if lam is None else lam,
             method.get('delta', EvaluatorConfig.delta) if delta is None else delta)
+
+
+def run_options(args) -> dict:
+    """The options that decide a run's outcomes (all but ``--workers``), for resuming it."""
+    return {k: str(v) if isinstance(v, Path) else v for k, v in sorted(vars(args).items()) if k != 'workers'}
 
 
 def choose(eps: list, wanted: set, per_task: int) -> list:
@@ -389,6 +326,12 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument('--generator-seed', type=int, default=SamplingConfig.seed,
                     help='generated goals: seed of the first subgoal (subgoal i uses seed + i), as the '
                          'generator node\'s seed')
+    ap.add_argument('--generator-candidates', type=int, default=SamplingConfig.candidates,
+                    help='generated goals: samples per subgoal, the medoid in M kept, as the generator '
+                         'node\'s candidates')
+    ap.add_argument('--history-merge', type=float, default=SamplingConfig.history_merge,
+                    help='generated goals: similarity in M at which a frame replaces the history\'s last point '
+                         'instead of extending it, as the generator node\'s history_merge (default: never)')
     ap.add_argument('--text-scale', type=float, default=SamplingConfig.text_scale,
                     help='generated goals: text guidance scale, as the generator node\'s text_scale')
     ap.add_argument('--image-scale', type=float, default=SamplingConfig.image_scale,
@@ -478,16 +421,24 @@ def main(argv=None) -> int:
             make_planner(args, encoder)  # a missing checkpoint, a mismatched encoder, bad steps: named here
     except (episodes.EpisodeError, CheckpointError, ValueError, OSError) as err:
         ap.exit(1, f'sim_check: error: {err}\n')
+    demos = [] if args.chains else choose(eps, wanted, args.per_task)
+    if not (demos or args.chains):
+        ap.exit(1, f'sim_check: error: no demo with task and seed metadata under {args.demos}\n')
+    try:
+        before = earlier_rows(args.out, 'chains.jsonl' if args.chains else 'results.jsonl', run_options(args),
+                              'seed' if args.chains else 'demo')
+    except ValueError as err:
+        ap.exit(1, f'sim_check: error: {err}\n')
     if args.chains:
         from .sim_chains import run  # it builds on this module
-        run(args, command)
+        run(args, command, before)
         return 0
-    demos = choose(eps, wanted, args.per_task)
-    if not demos:
-        ap.exit(1, f'sim_check: error: no demo with task and seed metadata under {args.demos}\n')
-    args.out.mkdir(parents=True, exist_ok=True)
+    todo = [d for d in demos if d.name not in before]
+    if before:
+        print(f'sim_check: {len(demos) - len(todo)} of {len(demos)} rollouts already in {args.out}', file=sys.stderr)
     with multiprocessing.get_context('spawn').Pool(args.workers, initializer=_init_worker, initargs=(args,)) as pool:
-        record(pool.imap(_run_one, demos), len(demos), args.out, command)
+        record(pool.imap(_run_one, todo), len(demos), args.out, command,
+               [before[d.name] for d in demos if d.name in before])
     return 0
 
 

@@ -5,7 +5,8 @@ import pytest
 from types import SimpleNamespace
 
 from taksie_bringup.methods import GENERATED, METHODS, PROGRESS
-from taksie_bringup.sim_check import Setup, counts, evaluator_settings, rollout, start
+from taksie_bringup.sim_check import Setup, evaluator_settings, renew_bridge, rollout, start
+from taksie_bringup.sim_report import counts
 from taksie_common import tasks
 from taksie_demos.skills import start_tcp
 from taksie_policy.core import Command, SafetyConfig, safe_target
@@ -109,6 +110,21 @@ def test_a_command_takes_effect_the_command_delay_after_its_observation(bridge, 
     np.testing.assert_allclose(lags[5], 5 * bridge.dt, atol=1e-9)
 
 
+def test_a_rollout_starts_from_the_same_sim_whatever_ran_before_it():
+    """The scene of a seed, settled, is the same after another rollout as in a fresh worker."""
+    def scene(s):
+        start(s.bridge, 'move_slider_left', 1351723418, 16)
+        return s.bridge.world.state().to_json(), s.bridge.world.render()
+    s = Setup(Bridge(BridgeConfig(wrist_camera_enabled=False)), 'final', Recorder(), None, None, 120, SafetyConfig(),
+              True)
+    fresh = scene(s)
+    rollout(s, SimpleNamespace(**{**vars(drawer_demo()), 'metadata': {'task': 'push_into_drawer', 'seed': 7}}), None)
+    renew_bridge(s)
+    after = scene(s)
+    s.bridge.close()
+    assert after[0] == fresh[0] and np.array_equal(after[1], fresh[1])
+
+
 class Requester:
     """A stand-in evaluator that asks for the next subgoal at every frame."""
 
@@ -129,6 +145,22 @@ def test_a_requested_subgoal_takes_effect_the_subgoal_delay_later(bridge, delay,
     rollout(Setup(bridge, 'keyframes', step, Requester(), None, 8, SafetyConfig(), True, subgoal_delay=delay),
             demo, keyframes)
     assert [int(g[0, 0, 0]) for g in step.goals] == expected
+
+
+class Holder(Requester):
+    """A stand-in evaluator that never asks."""
+
+    def observe(self, frame, stamp):
+        return SimpleNamespace(request=None)
+
+
+@pytest.mark.parametrize('evaluator, delay, expected', [(Requester(), 0, (8, 7)), (Requester(), 3, (2, 2)),
+                                                        (Holder(), 0, (1, 0))])
+def test_a_rollout_counts_the_subgoals_reached_on_their_first_frame(bridge, evaluator, delay, expected):
+    keyframes = np.arange(10, dtype=np.uint8)[:, None, None, None] * np.ones((1, 96, 96, 3), np.uint8)
+    row = rollout(Setup(bridge, 'keyframes', Recorder(), evaluator, None, 8, SafetyConfig(), True,
+                        subgoal_delay=delay), drawer_demo(), keyframes)
+    assert (row['subgoals'], row['reached_at_once']) == expected
 
 
 def test_the_evaluator_defaults_are_those_of_evaluates_methods():
@@ -152,6 +184,7 @@ def test_the_generated_goals_planner_samples_with_the_options_settings(tmp_path)
     save_generator(tmp_path, build_generator(GeneratorConfig(
         image_size=16, block_out_channels=(16, 32), attention_levels=(False, True), heads=2, norm_num_groups=8,
         text_dim=384, cross_attention_dim=16, feature_dim=6, progress_dim=8, gru_layers=1, num_train_timesteps=100)))
-    args = SimpleNamespace(generator=tmp_path, generator_steps=3, text_scale=1.2, image_scale=1.1, generator_seed=1000)
+    args = SimpleNamespace(generator=tmp_path, generator_steps=3, text_scale=1.2, image_scale=1.1, generator_seed=1000,
+                           generator_candidates=4, history_merge=0.98)
     s = make_planner(args, SimpleNamespace(dim=6)).sampling
-    assert (s.steps, s.text_scale, s.image_scale, s.seed) == (3, 1.2, 1.1, 1000)
+    assert (s.steps, s.text_scale, s.image_scale, s.seed, s.candidates, s.history_merge) == (3, 1.2, 1.1, 1000, 4, 0.98)
