@@ -196,8 +196,9 @@ def control(s: Setup, task: str, goal_for, n: int, final_tcp: np.ndarray | None 
     row = {'task': task, 'category': task_def.category, 'success': success, 'steps': t + 1,
            'progress': round(progress, 3), 'reflex': bridge.errors[0] if bridge.errors else None,
            'reflex_detail': getattr(bridge, 'reflex_detail', None) if bridge.errors else None,
-           'max_force_n': round(force, 1), 'subgoals': goal_index + 1,
-           'reached_at_once': at_once, 'refused': refused}
+           'max_force_n': round(force, 1), 'subgoals': goal_index + 1, 'refused': refused}
+    if s.evaluator is not None:
+        row['reached_at_once'] = at_once
     if final_tcp is not None:
         row.update(closest_m=round(closest, 4), final_m=round(float(np.linalg.norm(bridge.tcp_pose()[0] - final_tcp)), 4))
     return row
