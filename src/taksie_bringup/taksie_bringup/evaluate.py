@@ -43,6 +43,7 @@ from rclpy.parameter import Parameter
 from taksie_common import contract as c
 from taksie_common import tasks
 from taksie_common.chains import chain_seeds
+from taksie_common.report import read_rows
 from taksie_learning import episodes, representation, subgoals
 from taksie_sim_bridge.client import Driver
 
@@ -58,18 +59,12 @@ def row_key(row: dict) -> str:
     return f'chain/{row["chain"]}' if 'chain' in row else f'{row["task"]}/{row["seed"]}'
 
 
-def read_results(path: Path) -> list[dict]:
-    if not path.exists():
-        return []
-    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
-
-
 def evaluate_method(method: Method, units: list, demos: dict, encoder, args) -> None:
     """Runs the rollouts and chains of ``units`` not yet in ``--out/<method>``'s results."""
     out = args.out / method.name
     out.mkdir(parents=True, exist_ok=True)
     paths = {Rollout: out / 'results.jsonl', Chain: out / 'chains.jsonl'}
-    tries = tries_by_key([r for path in paths.values() for r in read_results(path)], row_key)
+    tries = tries_by_key([r for path in paths.values() for r in read_rows(path)], row_key)
     todo = [u for u in units if u.key not in tries or needs_rerun(tries[u.key])]
     if not todo:
         return
@@ -264,8 +259,8 @@ def write_report(args, names: list, argv: list) -> str:
     comparison.json (per method: successes, rollouts, chains and chain success) from the results."""
     results, chain_results, reruns = {}, {}, {}
     for n in names:
-        results[n], single = last_tries(read_results(args.out / n / 'results.jsonl'), row_key)
-        chain_results[n], chained = last_tries(read_results(args.out / n / 'chains.jsonl'), row_key)
+        results[n], single = last_tries(read_rows(args.out / n / 'results.jsonl'), row_key)
+        chain_results[n], chained = last_tries(read_rows(args.out / n / 'chains.jsonl'), row_key)
         reruns[n] = single + chained
     text = report(results, args, chain_results, reruns)
     figure = plot_chains(chain_results, args.out / 'chains.png')

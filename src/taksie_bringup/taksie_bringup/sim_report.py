@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from taksie_common import tasks
-from taksie_common.report import rate_cell, table, wilson
+from taksie_common.report import rate_cell, read_rows, table, wilson
 
 RUN_FILE = 'run.json'  # the options a run's rows were made with
 
@@ -16,7 +16,7 @@ RUN_FILE = 'run.json'  # the options a run's rows were made with
 def earlier_rows(out: Path, rows_file: str, options: dict, key: str) -> dict:
     """The rows an interrupted run of the same ``options`` left in ``out/rows_file``, by their
     ``key``; records ``options`` for the next run. ValueError when ``out`` holds another run's rows
-    (a line cut by the interruption is dropped: that rollout runs again)."""
+    (a last line cut by the interruption is dropped: that rollout runs again)."""
     out.mkdir(parents=True, exist_ok=True)
     run, rows = out / RUN_FILE, out / rows_file
     if run.exists():
@@ -27,14 +27,7 @@ def earlier_rows(out: Path, rows_file: str, options: dict, key: str) -> dict:
     elif rows.exists():
         raise ValueError(f'{rows} exists without {RUN_FILE}: a run of another version; use another --out')
     run.write_text(json.dumps(options, indent=1) + '\n')
-    done = {}
-    for line in rows.read_text().splitlines() if rows.exists() else []:
-        try:
-            row = json.loads(line)
-        except json.JSONDecodeError:
-            continue
-        done[row[key]] = row
-    return done
+    return {row[key]: row for row in read_rows(rows)}
 
 
 def counts(rows: list) -> dict:

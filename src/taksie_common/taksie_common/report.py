@@ -1,6 +1,10 @@
 """Report helpers every benchmark and evaluation shares, ROS-free: 95 % intervals (Wilson for
-rates, normal for means), the exact McNemar test for paired outcomes and markdown tables."""
+rates, normal for means), the exact McNemar test for paired outcomes, markdown tables and the
+JSON-lines files of results."""
 from __future__ import annotations
+
+import json
+from pathlib import Path
 
 import numpy as np
 from scipy.stats import binomtest
@@ -23,6 +27,20 @@ def mcnemar(only_a: int, only_b: int) -> float:
     first succeeded, ``only_b`` where only the second did (pairs that agree carry no evidence)."""
     n = only_a + only_b
     return 1.0 if n == 0 else float(binomtest(min(only_a, only_b), n, 0.5).pvalue)
+
+
+def read_rows(path: Path) -> list[dict]:
+    """The rows of the JSON-lines file ``path`` ([] when there is none). A last line cut by an
+    interrupted run is dropped (its rollout runs again); ValueError names any other bad line."""
+    lines = [line for line in Path(path).read_text().splitlines() if line.strip()] if Path(path).exists() else []
+    rows = []
+    for i, line in enumerate(lines):
+        try:
+            rows.append(json.loads(line))
+        except json.JSONDecodeError as err:
+            if i < len(lines) - 1:
+                raise ValueError(f'{path}: line {i + 1} is not a JSON row ({err})') from err
+    return rows
 
 
 def rate_cell(k: int, n: int) -> str:

@@ -3,7 +3,7 @@ import math
 
 import pytest
 
-from taksie_common.report import mcnemar, mean_ci, rate_cell, table, wilson
+from taksie_common.report import mcnemar, mean_ci, rate_cell, read_rows, table, wilson
 
 
 def test_wilson_interval():
@@ -30,3 +30,13 @@ def test_exact_mcnemar_counts_only_the_pairs_that_disagree():
     assert mcnemar(0, 10) == mcnemar(10, 0)
     assert mcnemar(8, 1) == pytest.approx(2 * (1 + 9) / 2**9)
     assert mcnemar(3, 3) == 1.0 and mcnemar(0, 0) == 1.0
+
+
+def test_rows_survive_a_cut_last_line_and_a_bad_line_before_it_is_named(tmp_path):
+    path = tmp_path / 'results.jsonl'
+    assert read_rows(path) == []
+    path.write_text('{"a": 1}\n\n{"a": 2}\n{"a": ')
+    assert read_rows(path) == [{'a': 1}, {'a': 2}]
+    path.write_text('{"a": 1}\n{"a": \n{"a": 3}\n')
+    with pytest.raises(ValueError, match='line 2'):
+        read_rows(path)
