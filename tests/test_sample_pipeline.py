@@ -4,7 +4,10 @@ import json
 import subprocess
 from pathlib import Path
 
+import numpy as np
+
 from taksie_common.chains import chain_seeds
+from taksie_learning import closed_loop, episodes
 
 ROOT = Path(__file__).resolve().parents[1]
 SAMPLE = ROOT / 'bags' / 'sample'
@@ -132,11 +135,25 @@ def test_sim_check_follows_the_committed_generators_subgoals(tmp_path):
     and a new one whenever the evaluator asks (here: stale after 5 steps)."""
     out = tmp_path / 'generated'
     run = ros2run('taksie_bringup', 'sim_check', '--demos', SAMPLE, '--goals', 'generated', '--per-task', '1',
-                  '--tasks', 'turn_on_led', '--steps', '12', '--lambda', '5', '--generator-steps', '2', '--out', out)
+                  '--tasks', 'turn_on_led', '--steps', '12', '--lambda', '5', '--generator-steps', '2',
+                  '--record-requests', '--out', out)
     assert run.returncode == 0, run.stderr[-2000:]
     [row] = [json.loads(line) for line in (out / 'results.jsonl').read_text().splitlines()]
     assert row['task'] == 'turn_on_led' and row['steps'] <= 12
     assert row['subgoals'] >= 2  # the first, and at least one the stale evaluator asked for
+    # every request recorded, labelled with one of the demo's frames
+    [requests] = closed_loop.load_dir(out / 'requests')
+    [demo] = [e for e in episodes.load_all(SAMPLE) if e.name == row['demo']]
+    assert len(requests.frames) == row['subgoals'] and requests.instruction == demo.instruction
+    assert all(any(np.array_equal(t, f) for f in demo.frames) for t in requests.targets)
+    # and the generator trains on them beside the demos' pairs
+    tuned = ros2run('taksie_generator', 'train', '--bags', SAMPLE, '--encoder', ENCODER, '--batch', '4',
+                    '--no-progress', '--no-cache', '--out', tmp_path / 'tuned', '--stage', '2',
+                    '--init', ROOT / 'checkpoints' / 'generator', '--steps', '1', '--closed-loop', out / 'requests')
+    assert tuned.returncode == 0, tuned.stderr[-2000:]
+    assert json.loads(tuned.stdout.strip().splitlines()[-1])['closed_loop_pairs'] == min(row['subgoals'], 16)
+    bad = ros2run('taksie_bringup', 'sim_check', '--demos', SAMPLE, '--goals', 'keyframes', '--record-requests')
+    assert bad.returncode == 2 and '--record-requests needs --goals generated' in bad.stderr
     missing = ros2run('taksie_bringup', 'sim_check', '--demos', SAMPLE, '--goals', 'generated',
                       '--generator', tmp_path / 'nowhere')
     assert missing.returncode == 1 and 'nowhere' in missing.stderr

@@ -43,7 +43,7 @@ from taksie_demos.operator import Operator, Style, arrange
 from taksie_evaluator.core import EvaluatorConfig, ProgressEvaluator
 from taksie_generator.core import SamplingConfig, SubgoalPlanner, text_encoder_for
 from taksie_generator.model import load_generator
-from taksie_learning import episodes, representation, subgoals
+from taksie_learning import closed_loop, episodes, representation, subgoals
 from taksie_learning.checkpoint import CheckpointError
 from taksie_policy.core import EXECUTION, EXECUTIONS, GRIPPER_SAMPLES, NOISE, NOISES, PolicyRunner, PolicyStep, SafetyConfig, UnsafeAction, gripper_state, safe_target
 from taksie_policy.model import load_policy
@@ -80,6 +80,7 @@ class Setup:
     # graph's inference and delivery time); the previous command stays in force meanwhile
     subgoal_delay: int = 0  # control steps from a request to its subgoal taking effect (the graph's
     # generation and delivery time); the policy follows the previous subgoal meanwhile
+    record: Path | None = None  # goals 'generated': a folder for each rollout's labelled requests
 
 
 def operator_step(bridge: Bridge, operator: Operator, ticks: int) -> bool:
@@ -221,15 +222,33 @@ def demo_goals(s: Setup, demo: episodes.Episode, keyframes: np.ndarray | None):
     return lambda i, frame: demo.frames[-1] if i == 0 else None
 
 
+def save_requests(s: Setup, demo: episodes.Episode, frames: list, success: bool) -> None:
+    """The rollout's requests (``frames``, the start first), each labelled with the demo's next
+    keyframe not reached yet (:func:`taksie_learning.closed_loop.label`), to ``s.record``."""
+    emb = s.encoder.embed(demo.frames)
+    keys = subgoals.select(s.keyframe_rule, lambda _frames: emb, demo.frames, s.interval, demo)
+    at = s.encoder.embed(np.stack(frames))
+    targets = demo.frames[[closed_loop.label(f, emb, keys, s.evaluator.config.delta) for f in at]]
+    closed_loop.save(s.record / f'{demo.name}.safetensors',
+                     closed_loop.Requests(np.stack(frames), targets, demo.instruction),
+                     {'demo': demo.name, 'task': demo.metadata['task'], 'success': success})
+
+
 def rollout(s: Setup, demo: episodes.Episode, keyframes: np.ndarray | None) -> dict:
     task, seed = demo.metadata['task'], int(demo.metadata['seed'])
     ticks = round(s.bridge.config.physics_rate / CONTROL_RATE)
     if not start(s.bridge, task, seed, ticks, demo.metadata.get('start', 'near')):
         return {'task': task, 'seed': seed, 'demo': demo.name, 'success': False, 'progress': 0.0,
                 'reason': 'cannot set up the start scene'}
-    replay = s.goals == 'replay'
-    row = control(s, task, demo_goals(s, demo, keyframes), len(demo.actions) if replay else s.steps,
+    replay, goal_for, requested = s.goals == 'replay', demo_goals(s, demo, keyframes), []
+    if s.record is not None:  # every request's frame (None: the start's view), kept for its label
+        def goal_for(i, frame, ask=goal_for):
+            requested.append(s.bridge.world.render() if frame is None else frame)
+            return ask(i, requested[-1])
+    row = control(s, task, goal_for, len(demo.actions) if replay else s.steps,
                   demo.ee_pose[-1, :3], demo.actions if replay else None)
+    if s.record is not None:
+        save_requests(s, demo, requested, row['success'])
     return {'task': task, 'category': row.pop('category'), 'seed': seed, 'demo': demo.name, **row}
 
 
@@ -263,7 +282,7 @@ def _init_worker(args) -> None:
                  if encoder is not None else None)
     _WORKER['setup'] = Setup(bridge, args.goals, policy, evaluator, encoder, args.steps, safety, args.integrate,
                              args.keyframe_rule, args.interval, args.image_delay, planner, args.command_delay,
-                             args.subgoal_delay)
+                             args.subgoal_delay, args.out / 'requests' if args.record_requests else None)
 
 
 def renew_bridge(s: Setup) -> None:
@@ -378,6 +397,9 @@ def parser() -> argparse.ArgumentParser:
                     help="how the bridge tracks pose targets")
     ap.add_argument('--stiffness', type=float, default=ImpedanceGains.stiffness,
                     help='impedance stiffness (N/m)')
+    ap.add_argument('--record-requests', action='store_true',
+                    help='generated goals: write each rollout\'s requests, labelled with the demo\'s next keyframe, '
+                         'to --out/requests (taksie_learning.closed_loop; taksie_generator train --closed-loop)')
     ap.add_argument('--chains', type=int, default=0,
                     help='generated goals: run evaluate\'s first N chains instead of the demos (sim_chains)')
     ap.add_argument('--chain-seed', type=int, default=0, help='chains: seed of their scenes and tasks, as evaluate\'s')
@@ -405,6 +427,8 @@ def main(argv=None) -> int:
         ap.exit(2, 'sim_check: error: --interval must be at least 1\n')
     if args.chains < 0 or (args.chains and args.goals not in ('generated', 'operator')):
         ap.exit(2, 'sim_check: error: --chains needs --goals generated or operator and must be >= 0\n')
+    if args.record_requests and (args.goals != 'generated' or args.chains):
+        ap.exit(2, 'sim_check: error: --record-requests needs --goals generated on demos (no --chains)\n')
     if args.goals == 'operator' and not args.chains:
         ap.exit(2, 'sim_check: error: --goals operator runs chains: give --chains N\n')
     args.lam, args.delta = evaluator_settings(args.goals, args.lam, args.delta)

@@ -19,7 +19,7 @@ A sample grid (current | generated | ground truth) is written to --out/samples e
 import argparse
 import copy
 import sys
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -27,14 +27,14 @@ import torch
 from PIL import Image
 from tqdm import tqdm
 
-from taksie_learning import checkpoint, episodes, representation, subgoals
+from taksie_learning import checkpoint, closed_loop, episodes, representation, subgoals
 from taksie_learning.checkpoint import CheckpointError
 from taksie_learning.cli import int_tuple
 from taksie_learning.images import resize_frames
 from taksie_learning.text import CLIPText, MiniLMText
 from taksie_learning.training import STATE_FILE, Run, ema_update, finish
 
-from .data import all_frames, history_batch, keyframe_pairs
+from .data import Pair, all_frames, history_batch, keyframe_pairs
 from .model import (PREDICTION_TYPES, GeneratorConfig, build_generator, condition_dropout, images_to_tensor,
                     load_generator, save_generator)
 from .sampling import change_weights, diffusion_loss, make_scheduler, sample
@@ -81,8 +81,11 @@ class Data:
     features: list  # per episode float32 (T, F): M's embedding of each frame
     tokens: list  # per episode (L, D) text tokens of the instruction
     masks: list  # per episode (L,)
-    keys: list  # per episode subgoal indices (the keyframe rule's)
+    keys: list  # per demo subgoal indices (the keyframe rule's)
     instructions: list  # per episode
+    # closed-loop pairs (add_requests), over episodes appended after the demos: each holds one
+    # rollout's request frames, then their labels
+    requests: list = field(default_factory=list)
 
 
 def prepare(eps: list, encoder, text, size: int, *, rule: str = subgoals.GROUND_TRUTH_RULE,
@@ -99,6 +102,23 @@ def prepare(eps: list, encoder, text, size: int, *, rule: str = subgoals.GROUND_
         tokens.append(tok[0])
         masks.append(mask[0])
     return Data(frames, features, tokens, masks, keys, [ep.instruction for ep in eps])
+
+
+def add_requests(data: Data, rollouts: list, encoder, text, size: int, per_rollout: int) -> None:
+    """Appends closed-loop requests (:class:`taksie_learning.closed_loop.Requests`, one per rollout)
+    to stage 2's pairs: request j's frame -> its label, its history the rollout's requests up to j
+    (as the planner's at run time). A stalled rollout asks hundreds of times from near one frame:
+    at most ``per_rollout`` requests of each, evenly spread, become pairs."""
+    for r in tqdm(rollouts, desc='closed-loop requests', unit='rollout'):
+        e, j = len(data.frames), len(r.frames)
+        data.frames.append(np.concatenate([resize_frames(r.frames, size), resize_frames(r.targets, size)]))
+        data.features.append(np.concatenate([encoder.embed(r.frames), encoder.embed(r.targets)]).astype(np.float32))
+        tok, mask = text.encode([r.instruction])
+        data.tokens.append(tok[0])
+        data.masks.append(mask[0])
+        data.instructions.append(r.instruction)
+        kept = np.unique(np.linspace(0, j - 1, min(j, per_rollout)).round().astype(int))
+        data.requests.extend(Pair(e, int(i), j + int(i), tuple(range(int(i) + 1))) for i in kept)
 
 
 def batch_tensors(data: Data, cfg: TrainConfig, gcfg: GeneratorConfig, rng: np.random.Generator,
@@ -150,6 +170,7 @@ def train(data: Data, cfg: TrainConfig, gcfg: GeneratorConfig, out: Path, *, nul
     run.require('stage', cfg.stage)
     if cfg.stage == 2:
         run.require('keyframes', {'rule': cfg.keyframe_rule, 'interval': cfg.interval})
+        run.require('closed_loop_pairs', len(data.requests) or None)  # None: as runs before the option
     if run.resumed:
         model = load_generator(run_dir)
         if model.config != gcfg:
@@ -168,7 +189,7 @@ def train(data: Data, cfg: TrainConfig, gcfg: GeneratorConfig, out: Path, *, nul
     if run.step:
         checkpoint.load_optimizer(run_dir, opt)
     scheduler = make_scheduler(gcfg)
-    pairs = keyframe_pairs(data.keys)
+    pairs = keyframe_pairs(data.keys) + data.requests
     frames_index = all_frames([len(f) for f in data.frames])
 
     def save() -> None:
@@ -205,7 +226,8 @@ def train(data: Data, cfg: TrainConfig, gcfg: GeneratorConfig, out: Path, *, nul
         if cfg.stage == 2 and (n % cfg.sample_every == 0 or n == cfg.steps):
             write_grid(published, scheduler, data, pairs, cfg, null, out / 'samples' / f'step_{n:06d}.png')
     return {'step': run.step, 'loss': run.history[-1]['loss'] if run.history else None,
-            'steps_per_s': run.steps_per_s, 'pairs': len(pairs), 'frames': len(frames_index)}
+            'steps_per_s': run.steps_per_s, 'pairs': len(pairs), 'closed_loop_pairs': len(data.requests),
+            'frames': len(frames_index)}
 
 
 def main(argv=None) -> int:
@@ -238,6 +260,12 @@ def main(argv=None) -> int:
                     help="stage 2's subgoals: the operator's waypoints (default), the released or "
                          "paper rule on M, or every --interval steps (fixed: the SuSIE-style baseline)")
     ap.add_argument('--interval', type=int, default=20, help='fixed rule: steps between subgoals')
+    ap.add_argument('--closed-loop', type=Path, action='append', default=[], metavar='DIR',
+                    help='stage 2: also train on the closed-loop requests in DIR (sim_check --record-requests: the '
+                         'frames the policy reached with TaKSIE\'s subgoals, labelled with the demo\'s next '
+                         'keyframe); repeatable')
+    ap.add_argument('--per-rollout', type=int, default=16,
+                    help='closed loop: requests of one rollout kept as pairs at most (default %(default)s)')
     ap.add_argument('--pretrained', type=Path, default=None,
                     help='the large configuration: a local diffusers Stable Diffusion 1.5 / '
                          'InstructPix2Pix directory (UNet, VAE and CLIP text encoder from it)')
@@ -255,6 +283,11 @@ def main(argv=None) -> int:
             started = load_generator(args.init).config.prediction_type
             if started != args.prediction:
                 raise ValueError(f'--prediction {args.prediction}: {args.init} predicts {started!r}')
+        if args.closed_loop and args.stage == 1:
+            raise ValueError('--closed-loop: stage 1 trains on demo frames only')
+        if args.per_rollout < 1:
+            raise ValueError(f'--per-rollout {args.per_rollout}: must be at least 1')
+        rollouts = [r for d in args.closed_loop for r in closed_loop.load_dir(d)]
         train_eps, _ = episodes.from_arguments(args, log=lambda m: print(m, file=sys.stderr))
         if args.pretrained is not None:
             text = CLIPText(args.pretrained)
@@ -264,10 +297,11 @@ def main(argv=None) -> int:
             text = MiniLMText()
             gcfg = GeneratorConfig(image_size=args.size, feature_dim=encoder.dim,
                                    block_out_channels=args.channels, **prediction)
-    except (episodes.EpisodeError, CheckpointError, ValueError, OSError) as err:
+    except (episodes.EpisodeError, CheckpointError, closed_loop.RequestsError, ValueError, OSError) as err:
         ap.exit(1, f'train: error: {err}\n')
     null = tuple(v[0] for v in text.encode(['']))
     data = prepare(train_eps, encoder, text, args.size, rule=cfg.keyframe_rule, interval=cfg.interval)
+    add_requests(data, rollouts, encoder, text, args.size, args.per_rollout)
     return finish(ap, lambda: train(data, cfg, gcfg, args.out, null=null, init=args.init,
                                     progress=not args.no_progress))
 

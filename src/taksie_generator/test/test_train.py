@@ -4,8 +4,9 @@ import torch
 from safetensors.torch import load_file
 
 from taksie_learning.checkpoint import CheckpointError
+from taksie_learning.closed_loop import Requests
 
-from taksie_generator.train import Data, TrainConfig, train
+from taksie_generator.train import Data, TrainConfig, add_requests, train
 
 from conftest import TINY
 
@@ -74,3 +75,34 @@ def test_a_change_weight_changes_what_is_learned(tmp_path, tiny_config):
     a = load_file(str(tmp_path / 'plain' / 'train' / 'model.safetensors'))
     b = load_file(str(tmp_path / 'weighted' / 'train' / 'model.safetensors'))
     assert any(not torch.equal(a[k], b[k]) for k in a)
+
+
+class Embed:
+    """M's stand-in for one unit: a frame's features are its first pixels' values."""
+
+    def embed(self, frames):
+        return frames.reshape(len(frames), -1)[:, :TINY['feature_dim']].astype(np.float32)
+
+
+class Tokens:
+    def encode(self, texts):
+        return torch.ones(len(texts), 4, TINY['text_dim']), torch.ones(len(texts), 4, dtype=torch.bool)
+
+
+def test_closed_loop_requests_become_pairs_with_their_run_time_history(tmp_path, tiny_config):
+    rng = np.random.default_rng(1)
+    rollouts = [Requests(rng.integers(0, 256, (j, 24, 24, 3), dtype=np.uint8),
+                         rng.integers(0, 256, (j, 20, 20, 3), dtype=np.uint8), 'open the drawer') for j in (3, 40)]
+    data = tiny_data()
+    add_requests(data, rollouts, Embed(), Tokens(), 16, per_rollout=16)
+    assert len(data.frames) == 5 and data.frames[4].shape == (80, 16, 16, 3)  # requests, then labels
+    short, stalled = data.requests[:3], data.requests[3:]
+    assert [(p.episode, p.current, p.target, p.history) for p in short] == [
+        (3, 0, 3, (0,)), (3, 1, 4, (0, 1)), (3, 2, 5, (0, 1, 2))]
+    assert len(stalled) == 16 and stalled[0].current == 0 and stalled[-1].current == 39
+    assert all(p.target == 40 + p.current and p.history == tuple(range(p.current + 1)) for p in stalled)
+    cfg = TrainConfig(stage=2, steps=2, batch=4, sample_every=2, sample_steps=2)
+    assert train(data, cfg, tiny_config, tmp_path / 'g', null=NULL, progress=False)['closed_loop_pairs'] == 19
+    with pytest.raises(CheckpointError, match='closed_loop_pairs was 19'):
+        train(tiny_data(), TrainConfig(**{**cfg.__dict__, 'steps': 4}), tiny_config, tmp_path / 'g',
+              null=NULL, progress=False)

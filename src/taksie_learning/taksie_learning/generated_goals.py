@@ -12,13 +12,12 @@ keyframe ``end``). The file's metadata holds how the subgoals were made (JSON un
 """
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from safetensors import SafetensorError, safe_open
-from safetensors.numpy import save_file
+
+from . import array_file
 
 
 class GoalCacheError(Exception):
@@ -47,29 +46,15 @@ def save(path: Path, goals: dict[str, DemoGoals], made: dict) -> None:
     for name, g in goals.items():
         if '/' in name:
             raise ValueError(f'demo name {name!r} contains "/"')
-        tensors[f'{name}/images'] = np.ascontiguousarray(g.images)
-        tensors[f'{name}/segments'] = np.ascontiguousarray(g.segments, dtype=np.int64)
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + '.tmp')
-    save_file(tensors, str(tmp), metadata={'made': json.dumps(made, sort_keys=True)})
-    tmp.replace(path)
+        tensors[f'{name}/images'] = g.images
+        tensors[f'{name}/segments'] = np.asarray(g.segments, dtype=np.int64)
+    array_file.write(path, tensors, made)
 
 
 def load(path: Path) -> tuple[dict[str, DemoGoals], dict]:
     """(demo name -> :class:`DemoGoals`, how they were made) from ``path``; GoalCacheError names
     what is wrong with the file."""
-    path = Path(path)
-    if not path.is_file():
-        raise GoalCacheError(f'{path}: no such generated-goals file (make one with taksie_generator cache_goals)')
-    try:
-        with safe_open(str(path), framework='np') as f:
-            made = json.loads((f.metadata() or {}).get('made', 'null'))
-            arrays = {k: f.get_tensor(k) for k in f.keys()}
-    except (SafetensorError, OSError, ValueError) as err:
-        raise GoalCacheError(f'{path}: not a readable generated-goals file ({err})') from err
-    if not isinstance(made, dict):
-        raise GoalCacheError(f'{path}: no "made" metadata; not written by cache_goals')
+    arrays, made = array_file.read(path, 'generated-goals file', 'taksie_generator cache_goals', GoalCacheError)
     names = sorted({k.rsplit('/', 1)[0] for k in arrays})
     goals = {}
     for name in names:
