@@ -9,7 +9,9 @@ dropped), which the paper calls key to realism. Stage 2 trains on (current keyfr
 keyframe) pairs with their run-time progress history, co-training the GRU, with InstructPix2Pix
 conditioning dropout. Ground-truth subgoals are picked by --keyframe-rule (`select_subgoals --rule`):
 the operator's waypoints by default, as the policy's ground-truth keyframes; `fixed` with
---interval gives the SuSIE-style baseline.
+--interval gives the SuSIE-style baseline. `--closed-loop DIR` adds the requests the generator met in
+closed loop (`sim_check --goals generated --record-requests`), labelled with the demos' keyframes,
+to stage 2's pairs.
 --out gets the published checkpoint (config.json + model.safetensors, parameters in float16);
 the float32 weights, optimizer and run state live in --out/train, and rerunning resumes from them.
 A sample grid (current | generated | ground truth) is written to --out/samples every
