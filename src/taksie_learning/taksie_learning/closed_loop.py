@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from . import array_file
+from .representation import cosine_similarity
 
 MAKER = 'taksie_bringup sim_check --goals generated --record-requests'
 
@@ -51,7 +52,7 @@ def label(frame: np.ndarray, demo: np.ndarray, keys, delta: float) -> int:
     embedded as ``frame`` (F,) should be answered with, the demo's frames embedded as ``demo``
     (T, F): the first keyframe after the demo frame most like it whose similarity to it is below
     ``delta`` (the evaluator's "reached"), else the final frame."""
-    sims = demo @ frame / np.maximum(np.linalg.norm(demo, axis=1) * np.linalg.norm(frame), 1e-12)
+    sims = cosine_similarity(demo, frame)
     here = int(np.argmax(sims))
     for k in keys:
         if k > here and sims[k] < delta:
