@@ -142,7 +142,8 @@ def test_sim_check_follows_the_committed_generators_subgoals(tmp_path):
     assert row['task'] == 'turn_on_led' and row['steps'] <= 12
     assert row['subgoals'] >= 2  # the first, and at least one the stale evaluator asked for
     # every request recorded, labelled with one of the demo's frames
-    [requests] = closed_loop.load_dir(out / 'requests')
+    [(name, requests)] = closed_loop.load_dir(out / 'requests')
+    assert name == row['demo']
     [demo] = [e for e in episodes.load_all(SAMPLE) if e.name == row['demo']]
     assert len(requests.frames) == row['subgoals'] and requests.instruction == demo.instruction
     assert all(any(np.array_equal(t, f) for f in demo.frames) for t in requests.targets)

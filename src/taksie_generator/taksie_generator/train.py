@@ -123,6 +123,21 @@ def add_requests(data: Data, rollouts: list, encoder, text, size: int, per_rollo
         data.requests.extend(Pair(e, int(i), j + int(i), tuple(range(int(i) + 1))) for i in kept)
 
 
+def own_requests(recorded: list, eps: list, log=print) -> list:
+    """The requests of the recorded ``(demo name, requests)`` whose demo is one of ``eps``, this
+    training's side of the split: a held-out demo's requests would teach its keyframes to the
+    generator that `quality` then judges on them. Raises ValueError when none is left."""
+    names = {e.name for e in eps}
+    kept = [r for name, r in recorded if name in names]
+    if recorded and not kept:
+        raise ValueError(f'--closed-loop: none of the {len(recorded)} recorded rollouts is of a demo this training '
+                         'reads (held out, or not under --bags)')
+    if len(kept) < len(recorded):
+        log(f'closed loop: {len(recorded) - len(kept)} of {len(recorded)} rollouts left out, their demos held out '
+            'or not under --bags')
+    return kept
+
+
 def batch_tensors(data: Data, cfg: TrainConfig, gcfg: GeneratorConfig, rng: np.random.Generator,
                   null: tuple, pairs: list, frames_index: list) -> tuple:
     """(target, current or None in stage 1, tokens, mask, history, history_len) for one batch."""
@@ -289,8 +304,9 @@ def main(argv=None) -> int:
             raise ValueError('--closed-loop: stage 1 trains on demo frames only')
         if args.per_rollout < 1:
             raise ValueError(f'--per-rollout {args.per_rollout}: must be at least 1')
-        rollouts = [r for d in args.closed_loop for r in closed_loop.load_dir(d)]
+        recorded = [r for d in args.closed_loop for r in closed_loop.load_dir(d)]
         train_eps, _ = episodes.from_arguments(args, log=lambda m: print(m, file=sys.stderr))
+        rollouts = own_requests(recorded, train_eps, log=lambda m: print(m, file=sys.stderr))
         if args.pretrained is not None:
             text = CLIPText(args.pretrained)
             gcfg = GeneratorConfig(image_size=args.size, feature_dim=encoder.dim, text_dim=text.dim,

@@ -1,3 +1,5 @@
+from types import SimpleNamespace
+
 import numpy as np
 import pytest
 import torch
@@ -6,7 +8,7 @@ from safetensors.torch import load_file
 from taksie_learning.checkpoint import CheckpointError
 from taksie_learning.closed_loop import Requests
 
-from taksie_generator.train import Data, TrainConfig, add_requests, train
+from taksie_generator.train import Data, TrainConfig, add_requests, own_requests, train
 
 from conftest import TINY
 
@@ -106,3 +108,13 @@ def test_closed_loop_requests_become_pairs_with_their_run_time_history(tmp_path,
     with pytest.raises(CheckpointError, match='closed_loop_pairs was 19'):
         train(tiny_data(), TrainConfig(**{**cfg.__dict__, 'steps': 4}), tiny_config, tmp_path / 'g',
               null=NULL, progress=False)
+
+
+def test_requests_of_demos_the_training_does_not_read_are_left_out():
+    demos = [SimpleNamespace(name='a'), SimpleNamespace(name='b')]
+    recorded = [('a', 'round 1 of a'), ('held', 'of a held-out demo'), ('a', 'round 2 of a'), ('b', 'of b')]
+    said = []
+    assert own_requests(recorded, demos, log=said.append) == ['round 1 of a', 'round 2 of a', 'of b']
+    assert said == ['closed loop: 1 of 4 rollouts left out, their demos held out or not under --bags']
+    with pytest.raises(ValueError, match='none of the 1 recorded rollouts'):
+        own_requests([('held', 'x')], demos)

@@ -76,10 +76,11 @@ def load(path: Path) -> Requests:
         raise RequestsError(f'{path}: {err}') from err
 
 
-def load_dir(directory: Path) -> list[Requests]:
-    """Every rollout's requests under ``directory`` (``*.safetensors``, in name order)."""
+def load_dir(directory: Path) -> list[tuple[str, Requests]]:
+    """``(demo name, requests)`` of every rollout under ``directory`` (``DEMO.safetensors``, in
+    name order)."""
     directory = Path(directory)
     files = sorted(directory.glob('*.safetensors')) if directory.is_dir() else []
     if not files:
         raise RequestsError(f'{directory}: no closed-loop requests files (make them with {MAKER})')
-    return [load(f) for f in files]
+    return [(f.stem, load(f)) for f in files]

@@ -37,7 +37,7 @@ def test_round_trip_and_a_folder_of_rollouts(tmp_path):
     back = load(tmp_path / 'b.safetensors')
     assert np.array_equal(back.frames, requests(3).frames) and np.array_equal(back.targets, requests(3).targets)
     assert back.instruction == 'push the red block left'
-    assert [r.instruction for r in load_dir(tmp_path)] == ['open the drawer', 'push the red block left']
+    assert [(n, r.instruction) for n, r in load_dir(tmp_path)] == [('a', 'open the drawer'), ('b', 'push the red block left')]
 
 
 def test_bad_files_folders_and_requests_are_named(tmp_path):
