@@ -25,8 +25,10 @@ from taksie_learning import episodes
 @dataclass(frozen=True)
 class WindowConfig:
     k_min: int = 8  # CALVIN 8..20 (docs/algorithm.md)
-    # Our keyframes are a median 56 steps apart (released rule on these demos, p75 94), so the
-    # policy must reach goals that far: trained on 8..20, it stalled short of farther goals.
+    # 64 for the released rule's keyframes, a median 56 steps apart (p75 94): trained on 8..20, the
+    # policy stalled short of farther goals. The waypoint keyframes are 25 apart (p90 39), and the
+    # recipe's last fine-tune uses 40 with no final share (README, "Windows as short as the
+    # subgoals"); the defaults stay, so that earlier recipes draw the windows they drew.
     k_max: int = 64
     k_delta: int = 4
     chunk: int = 4
