@@ -27,8 +27,8 @@ class WindowConfig:
     k_min: int = 8  # CALVIN 8..20 (docs/algorithm.md)
     # 64 for the released rule's keyframes, a median 56 steps apart (p75 94): trained on 8..20, the
     # policy stalled short of farther goals. The waypoint keyframes are 25 apart (p90 39), and the
-    # recipe's last fine-tune uses 40 with no final share (README, "Windows as short as the
-    # subgoals"); the defaults stay, so that earlier recipes draw the windows they drew.
+    # recipe's last fine-tune uses 40 with no final share (docs/policy_rounds.md, twenty-first
+    # round); the defaults stay, so that earlier recipes draw the windows they drew.
     k_max: int = 64
     k_delta: int = 4
     chunk: int = 4
