@@ -28,6 +28,8 @@ PROGRESS = {'lambda': 60}
 # unless one is reached at 0.98. At delta 0.96 a subgoal close to the current frame counted as
 # reached at once (a median 21 subgoals in a failed rollout); `sim_check --goals generated` on 68
 # held-out starts: lambda 60 / delta 0.96 39, 0.98 40, 0.99 39, lambda 30 / delta 0.98 44 (README).
+# With the short-window policy a grid on the validation starts of bags/val (lambda 20-60, delta
+# 0.98 / 0.99) found nothing better beyond the sampling seed's noise (README, 24 December).
 GENERATED = {'lambda': 30, 'delta': 0.98}
 METHODS = {m.name: m for m in (
     Method('taksie', 'TaKSIE: progress keyframes, evaluator, progress encoder, negative prompts',
