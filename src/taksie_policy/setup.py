@@ -25,6 +25,7 @@ setup(
             'node = taksie_policy.node:main',
             'train = taksie_policy.train:main',
             'bench = taksie_policy.bench:main',
+            'compress = taksie_policy.compress:main',
         ],
     },
 )

@@ -6,7 +6,9 @@ Shapes: ``B`` batch, ``S`` image size, ``C = chunk`` actions of ``A = 7`` number
 
 - Observation: the current frame, the goal image (``goal='image'``) stacked on channels, and two
   coordinate channels (as the release) -> a conv encoder (stride-2 conv + GroupNorm + SiLU per
-  level) -> flatten -> Linear -> ``embed_dim``. With ``wrist_size`` > 0 the hand camera's frame
+  level) -> flatten -> Linear -> ``embed_dim`` (with ``project_rank`` R > 0 through an R-wide
+  linear bottleneck: :func:`with_low_rank_projections` makes one from a trained full
+  projection by a truncated SVD, for a checkpoint about 40 % smaller). With ``wrist_size`` > 0 the hand camera's frame
   (``wrist_size`` px, no goal: goals stay images of the static camera) goes through a conv encoder
   of its own and is projected and added. With ``goal='language'`` the encoder sees only the
   frame and the instruction's pooled sentence embedding (``text_dim``) is projected and added.
@@ -25,7 +27,7 @@ from __future__ import annotations
 
 import math
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import ClassVar
 
@@ -60,6 +62,7 @@ class PolicyConfig:
     text_dim: int = 384  # pooled sentence embedding (MiniLM-L6), language goals only
     state_dim: int = 0  # robot state input: 0 none, 8 = 7 arm joints + gripper width, 14 = and the TCP's last motion
     wrist_size: int = 0  # hand camera input: 0 none, else its image size (px)
+    project_rank: int = 0  # 0: camera features -> embed_dim by one Linear; R: through R numbers
     control_rate: float = contract.CONTROL_RATE  # Hz the actions were labelled at; the node must run at it
     chunk: int = 4  # actions predicted per step
     hidden: int = 256
@@ -80,12 +83,14 @@ class PolicyConfig:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ValueError(f'{name}: must be a positive int, got {value!r}')
-        for name in ('state_dim', 'wrist_size'):
+        for name in ('state_dim', 'wrist_size', 'project_rank'):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 0:
                 raise ValueError(f'{name}: must be an int >= 0, got {value!r}')
         if self.state_dim not in STATE_DIMS:
             raise ValueError(f'state_dim: must be one of {STATE_DIMS}, got {self.state_dim!r}')
+        if self.project_rank > self.embed_dim:
+            raise ValueError(f'project_rank: {self.project_rank} exceeds embed_dim {self.embed_dim}')
         if self.wrist_size % 2 ** len(self.channels):
             raise ValueError(f'wrist_size: {self.wrist_size} is not divisible by 2^{len(self.channels)}')
         if not (isinstance(self.control_rate, (int, float)) and 0 < self.control_rate <= 1000):
@@ -138,14 +143,20 @@ class FiLMBlock(nn.Module):
 
 
 def conv_encoder(c: PolicyConfig, in_channels: int, size: int) -> tuple[nn.Module, nn.Module]:
-    """(stride-2 conv levels of ``c.channels`` -> flatten, Linear -> ``c.embed_dim``) for
-    ``size`` px inputs."""
+    """(stride-2 conv levels of ``c.channels`` -> flatten, the projection to ``c.embed_dim``)
+    for ``size`` px inputs; the projection is one Linear, or with ``c.project_rank`` R two: to R
+    numbers without a bias, then to ``c.embed_dim``."""
     layers, cin = [], in_channels
     for ch in c.channels:
         layers += [nn.Conv2d(cin, ch, 3, stride=2, padding=1), nn.GroupNorm(c.groups, ch), nn.SiLU()]
         cin = ch
-    side = size // 2 ** len(c.channels)
-    return nn.Sequential(*layers, nn.Flatten()), nn.Linear(cin * side * side, c.embed_dim)
+    features = cin * (size // 2 ** len(c.channels)) ** 2
+    if c.project_rank:
+        project = nn.Sequential(nn.Linear(features, c.project_rank, bias=False),
+                                nn.Linear(c.project_rank, c.embed_dim))
+    else:
+        project = nn.Linear(features, c.embed_dim)
+    return nn.Sequential(*layers, nn.Flatten()), project
 
 
 class DiffusionPolicy(nn.Module):
@@ -324,6 +335,25 @@ def images_to_input(images) -> torch.Tensor:
 
 def build_policy(config: PolicyConfig) -> DiffusionPolicy:
     return DiffusionPolicy(config)
+
+
+def with_low_rank_projections(model: DiffusionPolicy, rank: int) -> DiffusionPolicy:
+    """A copy of ``model`` (full projections) whose camera projections are their best rank-``rank``
+    approximations: W = U S V^T truncated to ``rank`` and split as (U sqrt(S)) (sqrt(S) V^T), the
+    bias as it was; every other weight and statistic is copied unchanged."""
+    if model.config.project_rank:
+        raise ValueError(f'the projections are already of rank {model.config.project_rank}')
+    small = build_policy(replace(model.config, project_rank=rank))
+    state = dict(model.state_dict())
+    for name in ('project', 'wrist_project') if model.wrist is not None else ('project',):
+        weight = state.pop(f'{name}.weight').float()
+        u, s, vh = torch.linalg.svd(weight, full_matrices=False)
+        root = s[:rank].sqrt()
+        state[f'{name}.0.weight'] = root[:, None] * vh[:rank]
+        state[f'{name}.1.weight'] = u[:, :rank] * root[None]
+        state[f'{name}.1.bias'] = state.pop(f'{name}.bias')
+    small.load_state_dict(state)
+    return small.train(model.training)
 
 
 def save_policy(directory: str | os.PathLike[str], model: DiffusionPolicy, *, half: bool = False) -> Path:

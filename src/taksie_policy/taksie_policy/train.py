@@ -38,7 +38,7 @@ from taksie_learning.training import STATE_FILE, Run, ema_update, finish
 from .data import (MOTION_STATE_DIM, STATE_DIM, WindowConfig, augment, chunks, extend, robot_state, sample_windows,
                    swap_generated, tcp_motions)
 from .model import (OBJECTIVES, DiffusionPolicy, PolicyConfig, action_loss, build_policy, images_to_input, load_policy,
-                    save_policy, training_scheduler)
+                    save_policy, training_scheduler, with_low_rank_projections)
 
 SCHEDULES = ('cosine', 'constant')
 
@@ -204,8 +204,11 @@ def config_difference(a: PolicyConfig, b: PolicyConfig) -> str:
 
 
 def initial_policy(directory: Path, pcfg: PolicyConfig) -> DiffusionPolicy:
-    """The float32 policy of checkpoint ``directory``, which must have ``pcfg``'s architecture."""
+    """The float32 policy of checkpoint ``directory``, which must have ``pcfg``'s architecture, or
+    full projections where ``pcfg`` asks for low-rank ones (then they are factored by SVD)."""
     model = load_policy(directory).float()
+    if pcfg.project_rank and not model.config.project_rank:
+        model = with_low_rank_projections(model, pcfg.project_rank)
     if model.config != pcfg:
         raise CheckpointError(f'{directory}: --init is another architecture than this run asks for '
                               f'({config_difference(model.config, pcfg)}; first the checkpoint, then the run)')
@@ -332,6 +335,9 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument('--init', type=Path, metavar='DIR',
                     help='start from this checkpoint (config.json + model.safetensors) instead of from scratch: '
                          'its weights and action statistics; the architecture flags must match it')
+    ap.add_argument('--project-rank', type=int, default=PolicyConfig.project_rank, metavar='R',
+                    help='project each camera\'s features through R numbers (0: one full Linear); with --init '
+                         'of a full checkpoint its projections start as their rank-R SVD')
     ap.add_argument('--no-progress', action='store_true')
     return ap
 
@@ -350,7 +356,7 @@ def main(argv=None) -> int:
         pcfg = PolicyConfig(goal=args.goal, image_size=args.size, channels=args.channels,
                             state_dim=0 if args.no_state else STATE_DIM if args.no_motion else MOTION_STATE_DIM,
                             wrist_size=args.wrist, chunk=args.chunk, objective=args.objective,
-                            control_rate=args.rate)
+                            control_rate=args.rate, project_rank=args.project_rank)
         window = WindowConfig(k_min=args.k_min, k_max=args.k_max, k_delta=args.k_delta, chunk=pcfg.chunk,
                               final_share=args.final_share, first_share=args.first_share,
                               goal_blur=args.goal_blur, generated_share=args.generated_share)

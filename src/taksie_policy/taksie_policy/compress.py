@@ -1,0 +1,65 @@
+"""`ros2 run taksie_policy compress`: a trained policy with low-rank camera projections.
+
+    compress --checkpoint out/policy_short --rank 64 --out checkpoints/policy
+
+Each camera's flattened conv features (4096 numbers for the 64 px static camera, 2304 for the
+48 px hand camera) are projected to the observation embedding by one Linear, most of the
+checkpoint's parameters. This replaces each by its best rank-R approximation (truncated SVD,
+:func:`taksie_policy.model.with_low_rank_projections`) and writes the result as a float16
+checkpoint: no training and no data; `train --init DIR --project-rank R` fine-tunes from the same
+factorisation instead. Prints, per projection, the share of the weight's squared singular values
+kept, and the parameters and file sizes before and after.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import torch
+
+from taksie_learning.checkpoint import CheckpointError
+
+from .model import load_policy, save_policy, with_low_rank_projections
+
+
+def energy_kept(weight: torch.Tensor, rank: int) -> float:
+    """The share of ``weight``'s squared singular values its rank-``rank`` truncation keeps."""
+    s2 = torch.linalg.svdvals(weight.detach().float()) ** 2
+    return float(s2[:rank].sum() / s2.sum())
+
+
+def compress(checkpoint: Path, rank: int, out: Path) -> dict:
+    """Writes the rank-``rank`` policy of ``checkpoint`` to ``out``; returns what it measured."""
+    if Path(out).resolve() == Path(checkpoint).resolve():
+        raise ValueError(f'--out {out} is the checkpoint itself; write the compressed policy elsewhere')
+    full = load_policy(checkpoint).float()
+    small = with_low_rank_projections(full, rank)
+    names = ['project'] + (['wrist_project'] if full.wrist is not None else [])
+    kept = {name: energy_kept(getattr(full, name).weight, rank) for name in names}
+    save_policy(out, small, half=True)
+    return {'rank': rank, 'energy_kept': kept,
+            'parameters': [sum(p.numel() for p in m.parameters()) for m in (full, small)],
+            'bytes': [(Path(d) / 'model.safetensors').stat().st_size for d in (checkpoint, out)]}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog='compress', description=__doc__.split('\n\n')[0])
+    ap.add_argument('--checkpoint', type=Path, required=True, help='a policy with full projections')
+    ap.add_argument('--rank', type=int, required=True, help='rank R of each camera projection')
+    ap.add_argument('--out', type=Path, required=True, help='where the compressed checkpoint goes')
+    args = ap.parse_args(argv)
+    try:
+        result = compress(args.checkpoint, args.rank, args.out)
+    except (CheckpointError, ValueError, OSError) as err:
+        ap.exit(1, f'compress: error: {err}\n')
+    for name, share in result['energy_kept'].items():
+        print(f'{name}: rank {args.rank} keeps {100 * share:.1f} % of the squared singular values')
+    (p0, p1), (b0, b1) = result['parameters'], result['bytes']
+    print(f'parameters {p0:,} -> {p1:,}; model.safetensors {b0 / 2**20:.2f} MiB -> {b1 / 2**20:.2f} MiB '
+          f'({args.out})')
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
