@@ -1,3 +1,5 @@
+from pathlib import Path
+
 import numpy as np
 import pytest
 import torch
@@ -10,6 +12,7 @@ from taksie_policy.data import WindowConfig
 from conftest import TINY
 from test_train import demos
 
+SAMPLE = Path(__file__).resolve().parents[3] / 'bags' / 'sample'  # 64 px demos without a hand camera
 WRIST = PolicyConfig(**TINY, state_dim=8, wrist_size=8)  # static features 256 -> 16, hand 64 -> 16
 
 
@@ -76,3 +79,17 @@ def test_fine_tuning_a_full_checkpoint_at_a_rank_starts_from_its_factors(tmp_pat
     factored = with_low_rank_projections(load_policy(tmp_path / 'base').float(), 4)
     assert tuned.config.project_rank == 4
     assert all(torch.allclose(a, b, atol=1e-6) for a, b in zip(tuned.parameters(), factored.parameters()))
+
+
+def test_compress_measures_both_policies_on_the_same_demo_windows(tmp_path, capsys):
+    save_policy(tmp_path / 'full', build_policy(PolicyConfig(**TINY, state_dim=14, objective='regression')))
+    argv = ['--checkpoint', str(tmp_path / 'full'), '--rank', '4', '--bags', str(SAMPLE), '--windows', '64']
+    assert main(argv + ['--out', str(tmp_path / 'small')]) == 0
+    line = next(l for l in capsys.readouterr().out.splitlines() if l.startswith('held-out loss'))
+    before, after = (float(x) for x in line.split(': ')[1].split(' -> '))
+    assert np.isfinite(before) and np.isfinite(after) and before != after
+    save_policy(tmp_path / 'wrist', build_policy(WRIST))
+    with pytest.raises(SystemExit):
+        main(['--checkpoint', str(tmp_path / 'wrist'), '--rank', '4', '--bags', str(SAMPLE),
+              '--out', str(tmp_path / 'w4')])
+    assert 'the policy reads the hand camera, the bag has none' in capsys.readouterr().err
