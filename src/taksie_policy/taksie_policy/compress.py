@@ -72,6 +72,8 @@ def main(argv=None) -> int:
     ap.add_argument('--bags', type=Path, help='demos to measure both policies\' held-out loss on (optional)')
     ap.add_argument('--windows', type=int, default=1024, help='windows of --bags measured (default %(default)s)')
     args = ap.parse_args(argv)
+    if args.windows < 1:
+        ap.error(f'--windows must be at least 1, got {args.windows}')
     try:
         result = compress(args.checkpoint, args.rank, args.out)
         if args.bags is not None:

@@ -343,6 +343,8 @@ def with_low_rank_projections(model: DiffusionPolicy, rank: int) -> DiffusionPol
     bias as it was; every other weight and statistic is copied unchanged."""
     if model.config.project_rank:
         raise ValueError(f'the projections are already of rank {model.config.project_rank}')
+    if isinstance(rank, bool) or not isinstance(rank, int) or rank < 1:
+        raise ValueError(f'rank: must be a positive int, got {rank!r}')
     small = build_policy(replace(model.config, project_rank=rank))
     state = dict(model.state_dict())
     for name in ('project', 'wrist_project') if model.wrist is not None else ('project',):

@@ -39,6 +39,8 @@ def test_full_rank_factors_reproduce_the_policy_and_lower_ranks_are_the_best_tru
         assert torch.equal(factored[1].bias, full.bias)
     with pytest.raises(ValueError, match='already of rank 4'):
         with_low_rank_projections(low, 2)
+    with pytest.raises(ValueError, match='rank: must be a positive int, got 0'):
+        with_low_rank_projections(model, 0)
     with pytest.raises(ValueError, match='project_rank: 17 exceeds embed_dim 16'):
         PolicyConfig(**TINY, project_rank=17)
 
