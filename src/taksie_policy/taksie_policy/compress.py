@@ -23,7 +23,7 @@ from taksie_learning import episodes
 from taksie_learning.checkpoint import CheckpointError
 
 from .data import MOTION_STATE_DIM, WindowConfig
-from .model import DiffusionPolicy, load_policy, save_policy, with_low_rank_projections
+from .model import DiffusionPolicy, camera_projections, load_policy, save_policy, with_low_rank_projections
 from .train import TrainConfig, collect, prepare_episode, validation_loss
 
 
@@ -56,8 +56,7 @@ def compress(checkpoint: Path, rank: int, out: Path) -> dict:
         raise ValueError(f'--out {out} is the checkpoint itself; write the compressed policy elsewhere')
     full = load_policy(checkpoint).float()
     small = with_low_rank_projections(full, rank)
-    names = ['project'] + (['wrist_project'] if full.wrist is not None else [])
-    kept = {name: energy_kept(getattr(full, name).weight, rank) for name in names}
+    kept = {name: energy_kept(getattr(full, name).weight, rank) for name in camera_projections(full)}
     save_policy(out, small, half=True)
     return {'rank': rank, 'energy_kept': kept,
             'parameters': [sum(p.numel() for p in m.parameters()) for m in (full, small)],

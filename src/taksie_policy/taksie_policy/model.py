@@ -337,6 +337,11 @@ def build_policy(config: PolicyConfig) -> DiffusionPolicy:
     return DiffusionPolicy(config)
 
 
+def camera_projections(model: DiffusionPolicy) -> tuple[str, ...]:
+    """Names of ``model``'s camera projections: the static camera's, and the hand camera's if it reads one."""
+    return ('project', 'wrist_project') if model.wrist is not None else ('project',)
+
+
 def with_low_rank_projections(model: DiffusionPolicy, rank: int) -> DiffusionPolicy:
     """A copy of ``model`` (full projections) whose camera projections are their best rank-``rank``
     approximations: W = U S V^T truncated to ``rank`` and split as (U sqrt(S)) (sqrt(S) V^T), the
@@ -347,7 +352,7 @@ def with_low_rank_projections(model: DiffusionPolicy, rank: int) -> DiffusionPol
         raise ValueError(f'rank: must be a positive int, got {rank!r}')
     small = build_policy(replace(model.config, project_rank=rank))
     state = dict(model.state_dict())
-    for name in ('project', 'wrist_project') if model.wrist is not None else ('project',):
+    for name in camera_projections(model):
         weight = state.pop(f'{name}.weight').float()
         u, s, vh = torch.linalg.svd(weight, full_matrices=False)
         root = s[:rank].sqrt()
