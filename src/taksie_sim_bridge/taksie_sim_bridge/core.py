@@ -123,7 +123,6 @@ class Bridge:
                            gui=gui)
         self.errors: list = []  # reflex reasons since the last recovery
         self._divider = round(config.physics_rate / config.control_rate)
-        self._ticks = 0
         self.reset(seed=seed)
 
     @property
@@ -144,6 +143,7 @@ class Bridge:
             self.world.randomize(0 if seed is None else seed)
         self.mode = Mode.IDLE
         self.errors = []
+        self._ticks = 0  # an episode's control steps fall on the same physics ticks, whatever ran before
         self.contact_force = 0.0  # N, low-pass filtered
         self._posture = self.world.arm_q()  # the impedance controller's nullspace posture
         self._hold_here()

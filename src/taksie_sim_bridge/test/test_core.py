@@ -266,6 +266,20 @@ def test_reset_is_deterministic_per_seed(bridge):
         (b['drawer'], b['slider'], b['led'], b['lightbulb'])
 
 
+def test_reset_starts_the_control_steps_afresh(bridge, monkeypatch):
+    assert bridge._divider > 1
+    calls = []
+    generate = bridge._generate
+    monkeypatch.setattr(bridge, '_generate', lambda dt: (calls.append(dt), generate(dt)))
+    bridge.step()  # one tick into an episode: the control step was at tick 0
+    bridge.reset(seed=1)
+    calls.clear()
+    bridge.step()
+    assert len(calls) == 1, 'the first tick after a reset is a control step'
+    run(bridge, (bridge._divider - 1) * bridge.dt)
+    assert len(calls) == 1
+
+
 def test_seeds_give_different_scenes(bridge):
     states = [bridge.reset(seed=s) for s in range(6)]
     reds = np.array([s.blocks['red'].pos for s in states])
