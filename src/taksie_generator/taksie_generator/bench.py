@@ -15,6 +15,7 @@ import numpy as np
 import torch
 
 from taksie_generator.model import GeneratorConfig, SubgoalGenerator, condition_dropout, images_to_tensor
+from taksie_learning.cli import int_tuple
 from taksie_generator.sampling import diffusion_loss, make_scheduler, sample
 
 
@@ -35,10 +36,13 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument('--batch', type=int, default=32)
     parser.add_argument('--tokens', type=int, default=16, help='text tokens L (MiniLM max_length)')
     parser.add_argument('--history', type=int, default=4, help='history frames K')
+    parser.add_argument('--fold', type=int, default=GeneratorConfig.fold, help='pixel-unshuffle factor')
+    parser.add_argument('--channels', type=int_tuple, default=GeneratorConfig.block_out_channels,
+                        help='UNet channels per level, comma-separated')
     args = parser.parse_args(argv)
 
     torch.manual_seed(0)
-    config = GeneratorConfig()
+    config = GeneratorConfig(fold=args.fold, block_out_channels=args.channels)
     model = SubgoalGenerator(config)
     sched = make_scheduler(config)
     b, s, L, k = args.batch, config.image_size, args.tokens, args.history
@@ -73,7 +77,7 @@ def main(argv: list[str] | None = None) -> None:
     print(json.dumps({
         'params': sum(p.numel() for p in model.parameters()),
         'unet_params': sum(p.numel() for p in model.unet.parameters()),
-        'threads': torch.get_num_threads(),
+        'fold': config.fold, 'channels': list(config.block_out_channels), 'threads': torch.get_num_threads(),
         'train_step_s': round(train_s, 3), 'batch': b,
         'generate_10_ddim_s': round(gen10, 3), 'generate_50_ddim_s': round(gen50, 3),
     }))

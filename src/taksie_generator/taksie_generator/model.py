@@ -95,6 +95,8 @@ class GeneratorConfig:
             if self.image_size % 8:
                 raise ValueError(f'image_size: {self.image_size} is not divisible by 8, the VAE\'s factor')
             return
+        if self.fold < 1:
+            raise ValueError(f'fold: {self.fold} must be at least 1')
         if self.image_size % self.fold:
             raise ValueError(f'image_size: {self.image_size} is not divisible by fold {self.fold}')
         grid, down = self.image_size // self.fold, 2 ** (len(self.block_out_channels) - 1)

@@ -273,6 +273,9 @@ def main(argv=None) -> int:
                          'init checkpoint\'s, which this must match)')
     ap.add_argument('--channels', type=int_tuple, default=GeneratorConfig.block_out_channels,
                     help='UNet channels per level, comma-separated (default %(default)s)')
+    ap.add_argument('--fold', type=int, default=GeneratorConfig.fold,
+                    help='pixel-unshuffle factor: the UNet runs on a (size / fold)^2 grid of 3 fold^2 channels '
+                         '(default %(default)s)')
     ap.add_argument('--keyframe-rule', choices=subgoals.RULES, default=subgoals.GROUND_TRUTH_RULE,
                     help="stage 2's subgoals: the operator's waypoints (default), the released or "
                          "paper rule on M, or every --interval steps (fixed: the SuSIE-style baseline)")
@@ -314,7 +317,7 @@ def main(argv=None) -> int:
         else:
             text = MiniLMText()
             gcfg = GeneratorConfig(image_size=args.size, feature_dim=encoder.dim,
-                                   block_out_channels=args.channels, **prediction)
+                                   block_out_channels=args.channels, fold=args.fold, **prediction)
     except (episodes.EpisodeError, CheckpointError, closed_loop.RequestsError, ValueError, OSError) as err:
         ap.exit(1, f'train: error: {err}\n')
     null = tuple(v[0] for v in text.encode(['']))

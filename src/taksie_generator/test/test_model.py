@@ -66,6 +66,7 @@ def test_bad_inputs_name_the_shapes(tiny_config):
 
 @pytest.mark.parametrize('change, field', [
     (dict(attention_levels=(True,)), 'attention_levels'),
+    (dict(fold=0), 'fold'),
     (dict(image_size=18), 'image_size'),  # not divisible by fold 4
     (dict(image_size=20), 'image_size'),  # folded grid 5 cannot halve for 2 levels
     (dict(heads=3), 'block_out_channels'),
@@ -78,7 +79,9 @@ def test_config_validation_names_the_field(tiny_config, change, field):
         dataclasses.replace(tiny_config, **change)
 
 
-def test_save_load_is_bit_exact(tiny_config, tmp_path):
+@pytest.mark.parametrize('fold', [4, 2])
+def test_save_load_is_bit_exact(tiny_config, tmp_path, fold):
+    tiny_config = dataclasses.replace(tiny_config, fold=fold)
     torch.manual_seed(1)
     model = SubgoalGenerator(tiny_config).eval()
     with torch.no_grad():  # move weights off their init (zero-initialised conv_out etc.)
