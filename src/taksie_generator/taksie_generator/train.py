@@ -188,15 +188,15 @@ def train(data: Data, cfg: TrainConfig, gcfg: GeneratorConfig, out: Path, *, nul
     if cfg.stage == 2:
         run.require('keyframes', {'rule': cfg.keyframe_rule, 'interval': cfg.interval})
         run.require('closed_loop_pairs', len(data.requests) or None)  # None: as runs before the option
+    started = None if init is None else load_generator(init)
+    if started is not None:
+        gcfg = started.config  # the architecture is the init checkpoint's, also when resuming
     if run.resumed:
         model = load_generator(run_dir)
         if model.config != gcfg:
             raise CheckpointError(f'{out}: the checkpoint was built with another generator config')
-    elif init is not None:
-        model = load_generator(init)
-        gcfg = model.config
     else:
-        model = build_generator(gcfg)
+        model = build_generator(gcfg) if started is None else started
     model.train()
     ema = None
     if cfg.ema:

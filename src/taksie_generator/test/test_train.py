@@ -1,3 +1,4 @@
+import dataclasses
 from types import SimpleNamespace
 
 import numpy as np
@@ -8,6 +9,7 @@ from safetensors.torch import load_file
 from taksie_learning.checkpoint import CheckpointError
 from taksie_learning.closed_loop import Requests
 
+from taksie_generator.model import load_generator
 from taksie_generator.train import Data, TrainConfig, add_requests, own_requests, train
 
 from conftest import TINY
@@ -65,6 +67,18 @@ def test_with_an_ema_the_published_weights_are_the_average_and_resume_exactly(tm
     train(tiny_data(), cfg, tiny_config, tmp_path / 'resumed', null=NULL, progress=False)
     again = load_file(str(tmp_path / 'resumed' / 'train' / 'ema' / 'model.safetensors'))
     assert all(torch.equal(avg[k], again[k]) for k in avg)
+
+
+def test_stage_two_from_an_init_of_another_architecture_resumes_with_it(tmp_path, tiny_config):
+    folded_by_2 = dataclasses.replace(tiny_config, fold=2)
+    train(tiny_data(), TrainConfig(stage=1, steps=2, batch=4), folded_by_2, tmp_path / 's1', null=NULL,
+          progress=False)
+    cfg = TrainConfig(stage=2, steps=4, batch=4, checkpoint_every=2, sample_every=2, sample_steps=2)
+    half = TrainConfig(**{**cfg.__dict__, 'steps': 2})
+    for run in (half, cfg):  # the second call resumes; the defaults passed are not the init's
+        result = train(tiny_data(), run, tiny_config, tmp_path / 's2', null=NULL, init=tmp_path / 's1',
+                       progress=False)
+    assert result['step'] == 4 and load_generator(tmp_path / 's2').config == folded_by_2
 
 
 def test_a_change_weight_changes_what_is_learned(tmp_path, tiny_config):
