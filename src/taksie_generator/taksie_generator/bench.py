@@ -14,8 +14,9 @@ import time
 import numpy as np
 import torch
 
-from taksie_generator.model import GeneratorConfig, SubgoalGenerator, condition_dropout, images_to_tensor
 from taksie_learning.cli import int_tuple
+
+from taksie_generator.model import GeneratorConfig, SubgoalGenerator, condition_dropout, images_to_tensor
 from taksie_generator.sampling import diffusion_loss, make_scheduler, sample
 
 
@@ -38,7 +39,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument('--history', type=int, default=4, help='history frames K')
     parser.add_argument('--fold', type=int, default=GeneratorConfig.fold, help='pixel-unshuffle factor')
     parser.add_argument('--channels', type=int_tuple, default=GeneratorConfig.block_out_channels,
-                        help='UNet channels per level, comma-separated')
+                        help='UNet channels per level, comma-separated (default %(default)s)')
     args = parser.parse_args(argv)
 
     torch.manual_seed(0)

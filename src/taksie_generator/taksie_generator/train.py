@@ -188,15 +188,14 @@ def train(data: Data, cfg: TrainConfig, gcfg: GeneratorConfig, out: Path, *, nul
     if cfg.stage == 2:
         run.require('keyframes', {'rule': cfg.keyframe_rule, 'interval': cfg.interval})
         run.require('closed_loop_pairs', len(data.requests) or None)  # None: as runs before the option
-    started = None if init is None else load_generator(init)
-    if started is not None:
-        gcfg = started.config  # the architecture is the init checkpoint's, also when resuming
+    if init is not None:  # the architecture is the init checkpoint's, also when resuming
+        gcfg = checkpoint.read_config(init, GeneratorConfig)
     if run.resumed:
         model = load_generator(run_dir)
         if model.config != gcfg:
             raise CheckpointError(f'{out}: the checkpoint was built with another generator config')
     else:
-        model = build_generator(gcfg) if started is None else started
+        model = build_generator(gcfg) if init is None else load_generator(init)
     model.train()
     ema = None
     if cfg.ema:
@@ -275,7 +274,7 @@ def main(argv=None) -> int:
                     help='UNet channels per level, comma-separated (default %(default)s)')
     ap.add_argument('--fold', type=int, default=GeneratorConfig.fold,
                     help='pixel-unshuffle factor: the UNet runs on a (size / fold)^2 grid of 3 fold^2 channels '
-                         '(default %(default)s)')
+                         '(default %(default)s; with --init, as --channels, the init checkpoint\'s)')
     ap.add_argument('--keyframe-rule', choices=subgoals.RULES, default=subgoals.GROUND_TRUTH_RULE,
                     help="stage 2's subgoals: the operator's waypoints (default), the released or "
                          "paper rule on M, or every --interval steps (fixed: the SuSIE-style baseline)")
@@ -300,7 +299,7 @@ def main(argv=None) -> int:
         encoder = representation.load_encoder(args.encoder)
         prediction = {} if args.prediction is None else {'prediction_type': args.prediction}
         if args.init is not None and args.prediction is not None:
-            started = load_generator(args.init).config.prediction_type
+            started = checkpoint.read_config(args.init, GeneratorConfig).prediction_type
             if started != args.prediction:
                 raise ValueError(f'--prediction {args.prediction}: {args.init} predicts {started!r}')
         if args.closed_loop and args.stage == 1:
