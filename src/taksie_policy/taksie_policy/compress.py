@@ -50,17 +50,22 @@ def held_out_loss(models: list[DiffusionPolicy], bags: Path, windows: int, *, lo
     return [validation_loss(m, demos, window, cfg) for m in models]
 
 
-def compress(checkpoint: Path, rank: int, out: Path) -> dict:
-    """Writes the rank-``rank`` policy of ``checkpoint`` to ``out``; returns what it measured."""
+def compress(checkpoint: Path, rank: int, out: Path, bags: Path | None = None, windows: int = 1024) -> dict:
+    """Writes the rank-``rank`` policy of ``checkpoint`` to ``out``; returns what it measured,
+    with ``bags`` also both policies' held-out loss (the compressed one as published, float16)."""
     if Path(out).resolve() == Path(checkpoint).resolve():
         raise ValueError(f'--out {out} is the checkpoint itself; write the compressed policy elsewhere')
     full = load_policy(checkpoint).float()
     small = with_low_rank_projections(full, rank)
     kept = {name: energy_kept(getattr(full, name).weight, rank) for name in camera_projections(full)}
     save_policy(out, small, half=True)
-    return {'rank': rank, 'energy_kept': kept,
-            'parameters': [sum(p.numel() for p in m.parameters()) for m in (full, small)],
-            'bytes': [(Path(d) / 'model.safetensors').stat().st_size for d in (checkpoint, out)]}
+    result = {'rank': rank, 'energy_kept': kept,
+              'parameters': [sum(p.numel() for p in m.parameters()) for m in (full, small)],
+              'bytes': [(Path(d) / 'model.safetensors').stat().st_size for d in (checkpoint, out)]}
+    if bags is not None:
+        result['loss'] = held_out_loss([full, load_policy(out).float()], bags, windows,
+                                       log=lambda m: print(m, file=sys.stderr))
+    return result
 
 
 def main(argv=None) -> int:
@@ -74,10 +79,7 @@ def main(argv=None) -> int:
     if args.windows < 1:
         ap.error(f'--windows must be at least 1, got {args.windows}')
     try:
-        result = compress(args.checkpoint, args.rank, args.out)
-        if args.bags is not None:
-            models = [load_policy(d).float() for d in (args.checkpoint, args.out)]
-            result['loss'] = held_out_loss(models, args.bags, args.windows, log=lambda m: print(m, file=sys.stderr))
+        result = compress(args.checkpoint, args.rank, args.out, args.bags, args.windows)
     except (CheckpointError, episodes.EpisodeError, ValueError, OSError) as err:
         ap.exit(1, f'compress: error: {err}\n')
     for name, share in result['energy_kept'].items():
