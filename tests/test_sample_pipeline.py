@@ -109,6 +109,7 @@ def test_sim_check_rolls_the_committed_policy_out_toward_keyframes(tmp_path):
     rows = [json.loads(line) for line in (out / 'results.jsonl').read_text().splitlines()]
     assert sorted(r['task'] for r in rows) == ['open_drawer', 'turn_on_led']
     assert all(0.0 <= r['progress'] <= 1.0 and r['steps'] <= 20 for r in rows)
+    assert all(r['least_progress'] <= 0.0 for r in rows)  # the least signed progress, 0 at the start
     summary = json.loads((out / 'summary.json').read_text())
     assert summary['rollouts'] == 2 and set(summary['categories']) == {'drawer', 'led'}
     assert (out / 'summary.png').read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'

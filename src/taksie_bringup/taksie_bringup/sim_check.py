@@ -20,9 +20,9 @@ labels, executed the way the policy's actions are, reproduce the demonstration?)
 label, and success means the detector fired on the way.
 
 Writes --out/results.jsonl (one line per rollout: success, steps, reflex, the detector's progress
-toward its threshold, closest and final distance of the TCP to the demo's final TCP, the largest
-contact force), --out/summary.json (successes, rollouts and 95 % intervals, overall and per task
-category), --out/summary.md and --out/summary.png (the rates per category). A rerun of the same
+toward its threshold and its least value (below 0: the scene moved the wrong way), closest and
+final distance of the TCP to the demo's final TCP, the largest contact force), --out/summary.json
+(successes, rollouts and 95 % intervals, overall and per task category), --out/summary.md and --out/summary.png (the rates per category). A rerun of the same
 options and --out resumes: the rollouts in results.jsonl stay and only the others run.
 """
 from __future__ import annotations
@@ -81,6 +81,7 @@ class Setup:
     subgoal_delay: int = 0  # control steps from a request to its subgoal taking effect (the graph's
     # generation and delivery time); the policy follows the previous subgoal meanwhile
     record: Path | None = None  # goals 'generated': a folder for each rollout's labelled requests
+    keyframes_first: int = 0  # goals 'generated': the demo's first N keyframes before TaKSIE's subgoals
 
 
 def operator_step(bridge: Bridge, operator: Operator, ticks: int) -> bool:
@@ -145,7 +146,7 @@ def control(s: Setup, task: str, goal_for, n: int, final_tcp: np.ndarray | None 
     if s.policy is not None:
         s.policy.hold(world.gripper_width())  # every rollout starts from the gripper the scene gives
     reference = bridge.tcp_pose() if s.integrate else None
-    success, closest, refused, force, progress = False, np.inf, 0, 0.0, 0.0
+    success, closest, refused, force, progress, least = False, np.inf, 0, 0.0, 0.0, 0.0
     fresh, at_once = True, 0  # subgoals the evaluator found reached on their first frame
     frames, wrists = deque(maxlen=s.image_delay + 1), deque(maxlen=s.image_delay + 1)
     for t in range(n):
@@ -189,13 +190,15 @@ def control(s: Setup, task: str, goal_for, n: int, final_tcp: np.ndarray | None 
             closest = min(closest, float(np.linalg.norm(bridge.tcp_pose()[0] - final_tcp)))
         if bridge.mode is Mode.REFLEX:
             break
-        progress = max(progress, task_def.progress(scene0, bridge.scene_state()))
+        now = task_def.progress(scene0, bridge.scene_state())
+        progress, least = max(progress, now), min(least, now)
         if progress >= 1.0:
             success = True
             if actions is None:  # a replay runs to its end: its final TCP is the check
                 break
     row = {'task': task, 'category': task_def.category, 'success': success, 'steps': t + 1,
-           'progress': round(progress, 3), 'reflex': bridge.errors[0] if bridge.errors else None,
+           'progress': round(progress, 3), 'least_progress': round(least, 3),
+           'reflex': bridge.errors[0] if bridge.errors else None,
            'reflex_detail': getattr(bridge, 'reflex_detail', None) if bridge.errors else None,
            'max_force_n': round(force, 1), 'subgoals': goal_index + 1, 'refused': refused}
     if s.evaluator is not None:
@@ -213,10 +216,13 @@ def generated_goals(s: Setup, instruction: str):
 
 
 def demo_goals(s: Setup, demo: episodes.Episode, keyframes: np.ndarray | None):
-    """``control``'s goal_for for a demo's rollout: TaKSIE's subgoals on its instruction, its
-    keyframes one after the other, or its final frame."""
+    """``control``'s goal_for for a demo's rollout: TaKSIE's subgoals on its instruction (after the
+    demo's first ``s.keyframes_first`` keyframes), its keyframes one after the other, or its final frame."""
     if s.goals == 'generated':
-        return generated_goals(s, demo.instruction)
+        made = generated_goals(s, demo.instruction)
+        if not s.keyframes_first:
+            return made
+        return lambda i, frame: keyframes[i] if i < min(s.keyframes_first, len(keyframes)) else made(i, frame)
     if s.goals == 'keyframes':
         return lambda i, frame: keyframes[i] if i < len(keyframes) else None
     return lambda i, frame: demo.frames[-1] if i == 0 else None
@@ -282,7 +288,8 @@ def _init_worker(args) -> None:
                  if encoder is not None else None)
     _WORKER['setup'] = Setup(bridge, args.goals, policy, evaluator, encoder, args.steps, safety, args.integrate,
                              args.keyframe_rule, args.interval, args.image_delay, planner, args.command_delay,
-                             args.subgoal_delay, args.out / 'requests' if args.record_requests else None)
+                             args.subgoal_delay, args.out / 'requests' if args.record_requests else None,
+                             args.keyframes_first)
 
 
 def renew_bridge(s: Setup) -> None:
@@ -299,7 +306,7 @@ def _run_one(demo: episodes.Episode) -> dict:
     renew_bridge(s)
     started = time.monotonic()
     keyframes = (demo.frames[subgoals.select(s.keyframe_rule, s.encoder.embed, demo.frames, s.interval, demo)]
-                 if s.goals == 'keyframes' else None)
+                 if s.goals == 'keyframes' or s.keyframes_first else None)
     row = rollout(s, demo, keyframes)
     row['wall_s'] = round(time.monotonic() - started, 1)
     return row
@@ -400,6 +407,9 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument('--record-requests', action='store_true',
                     help='generated goals: write each rollout\'s requests, labelled with the demo\'s next keyframe, '
                          'to --out/requests (taksie_learning.closed_loop; taksie_generator train --closed-loop)')
+    ap.add_argument('--keyframes-first', type=int, default=0, metavar='N',
+                    help='generated goals: the demo\'s first N keyframes as the first N subgoals, then TaKSIE\'s '
+                         '(which of a rollout\'s subgoals cost it)')
     ap.add_argument('--chains', type=int, default=0,
                     help='generated goals: run evaluate\'s first N chains instead of the demos (sim_chains)')
     ap.add_argument('--chain-seed', type=int, default=0, help='chains: seed of their scenes and tasks, as evaluate\'s')
@@ -425,6 +435,8 @@ def main(argv=None) -> int:
         ap.exit(2, 'sim_check: error: --command-delay must lie in [0, one control step of physics ticks)\n')
     if args.interval < 1:
         ap.exit(2, 'sim_check: error: --interval must be at least 1\n')
+    if args.keyframes_first < 0 or (args.keyframes_first and (args.goals != 'generated' or args.chains)):
+        ap.exit(2, 'sim_check: error: --keyframes-first needs --goals generated on demos and must be >= 0\n')
     if args.chains < 0 or (args.chains and args.goals not in ('generated', 'operator')):
         ap.exit(2, 'sim_check: error: --chains needs --goals generated or operator and must be >= 0\n')
     if args.record_requests and (args.goals != 'generated' or args.chains):

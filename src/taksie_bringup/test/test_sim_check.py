@@ -188,3 +188,30 @@ def test_the_generated_goals_planner_samples_with_the_options_settings(tmp_path)
                            generator_candidates=4, history_merge=0.98)
     s = make_planner(args, SimpleNamespace(dim=6)).sampling
     assert (s.steps, s.text_scale, s.image_scale, s.seed, s.candidates, s.history_merge) == (3, 1.2, 1.1, 1000, 4, 0.98)
+
+
+def test_keyframes_first_hands_over_the_demos_keyframes_then_taksies_subgoals():
+    from taksie_bringup.sim_check import demo_goals
+
+    class Planner:  # stands in for the generator: records the frames it is asked from
+        def begin(self, instruction):
+            self.asked = []
+
+        def next(self, frame):
+            self.asked.append(frame)
+            return SimpleNamespace(image=-frame)
+
+    keyframes = np.arange(3)[:, None] + np.zeros((3, 4))
+    for first, expected in ((0, [-10, -11, -12, -13]), (2, [0, 1, -12, -13]), (5, [0, 1, 2, -13])):
+        s = SimpleNamespace(goals='generated', planner=Planner(), keyframes_first=first)
+        goal_for = demo_goals(s, SimpleNamespace(instruction='open the drawer'), keyframes)
+        got = [goal_for(i, np.full(4, 10.0 + i))[0] for i in range(4)]
+        assert got == expected and len(s.planner.asked) == sum(e < 0 for e in expected)
+
+
+def test_keyframes_first_needs_generated_goals(capsys):
+    from taksie_bringup.sim_check import main
+    for argv in (['--goals', 'keyframes', '--keyframes-first', '1'], ['--goals', 'generated', '--keyframes-first', '-1']):
+        with pytest.raises(SystemExit) as exit_:
+            main(argv)
+        assert exit_.value.code == 2 and '--keyframes-first needs --goals generated' in capsys.readouterr().err
