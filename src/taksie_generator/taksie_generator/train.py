@@ -60,8 +60,16 @@ class TrainConfig:
     # stage 2: extra loss weight on the pixels the subgoal changes (sampling.change_weights; 0:
     # the plain mean, as every generator before 24 December)
     change_weight: float = 0.0
+    # stage 2: share of each batch drawn from the early pairs (a history of at most EARLY_HISTORY
+    # frames: a demo's first two subgoals, a rollout's first two requests), the subgoals that bring
+    # the hand to where the manipulation begins; 0: every pair alike, as every generator before
+    early_share: float = 0.0
 
     def __post_init__(self):
+        if not 0.0 <= self.early_share <= 1.0:
+            raise ValueError(f'early_share = {self.early_share!r} must lie in [0, 1]')
+        if self.early_share and self.stage == 1:
+            raise ValueError('early_share: stage 1 draws frames, not pairs')
         if not (self.change_weight >= 0.0 and np.isfinite(self.change_weight)):
             raise ValueError(f'change_weight = {self.change_weight!r} must be a finite number >= 0')
         if self.change_weight and self.stage == 1:
@@ -138,9 +146,26 @@ def own_requests(recorded: list, eps: list, log=print) -> list:
     return kept
 
 
+EARLY_HISTORY = 2  # an early pair's history holds at most this many generation points
+
+
+def early_pairs(pairs: list) -> np.ndarray:
+    """Indices of the ``pairs`` whose history holds at most EARLY_HISTORY frames."""
+    return np.array([i for i, p in enumerate(pairs) if len(p.history) <= EARLY_HISTORY], dtype=np.int64)
+
+
+def pick_pairs(rng: np.random.Generator, n_pairs: int, batch: int, share: float, early: np.ndarray) -> np.ndarray:
+    """``batch`` pair indices: uniform, or with ``share`` of them (binomially) from ``early``."""
+    if not share:
+        return rng.integers(n_pairs, size=batch)
+    n = rng.binomial(batch, share)
+    return np.concatenate([early[rng.integers(len(early), size=n)], rng.integers(n_pairs, size=batch - n)])
+
+
 def batch_tensors(data: Data, cfg: TrainConfig, gcfg: GeneratorConfig, rng: np.random.Generator,
-                  null: tuple, pairs: list, frames_index: list) -> tuple:
-    """(target, current or None in stage 1, tokens, mask, history, history_len) for one batch."""
+                  null: tuple, pairs: list, frames_index: list, early: np.ndarray | None = None) -> tuple:
+    """(target, current or None in stage 1, tokens, mask, history, history_len) for one batch;
+    ``early``: :func:`early_pairs` of ``pairs`` (needed when ``cfg.early_share`` is set)."""
     if cfg.stage == 1:
         picks = [frames_index[i] for i in rng.integers(len(frames_index), size=cfg.batch)]
         target = images_to_tensor(np.stack([data.frames[e][t] for e, t in picks]))
@@ -150,7 +175,7 @@ def batch_tensors(data: Data, cfg: TrainConfig, gcfg: GeneratorConfig, rng: np.r
         history = torch.zeros(cfg.batch, 1, gcfg.feature_dim)
         history_len = torch.zeros(cfg.batch, dtype=torch.long)
         return target, current, tokens, mask, history, history_len
-    chosen = [pairs[i] for i in rng.integers(len(pairs), size=cfg.batch)]
+    chosen = [pairs[i] for i in pick_pairs(rng, len(pairs), cfg.batch, cfg.early_share, early)]
     target = images_to_tensor(np.stack([data.frames[p.episode][p.target] for p in chosen]))
     current = images_to_tensor(np.stack([data.frames[p.episode][p.current] for p in chosen]))
     tokens = torch.stack([data.tokens[p.episode] for p in chosen])
@@ -206,6 +231,9 @@ def train(data: Data, cfg: TrainConfig, gcfg: GeneratorConfig, out: Path, *, nul
         checkpoint.load_optimizer(run_dir, opt)
     scheduler = make_scheduler(gcfg)
     pairs = keyframe_pairs(data.keys) + data.requests
+    early = early_pairs(pairs)
+    if cfg.early_share and not len(early):
+        raise ValueError('early_share: no pair has a history of at most two frames')
     frames_index = all_frames([len(f) for f in data.frames])
 
     def save() -> None:
@@ -218,7 +246,7 @@ def train(data: Data, cfg: TrainConfig, gcfg: GeneratorConfig, out: Path, *, nul
     for step in run.steps(cfg.steps, save, every=cfg.checkpoint_every, desc=f'stage {cfg.stage}',
                           progress=progress):
         target, current, tokens, mask, history, history_len = batch_tensors(
-            data, cfg, gcfg, run.rng, null, pairs, frames_index)
+            data, cfg, gcfg, run.rng, null, pairs, frames_index, early)
         weights = None
         if cfg.change_weight:  # stage 2 only (TrainConfig refuses it at stage 1)
             weights = change_weights(target, current, cfg.change_weight, model.space_shape[-1])
@@ -263,6 +291,8 @@ def main(argv=None) -> int:
     ap.add_argument('--change-weight', type=float, default=TrainConfig.change_weight,
                     help='stage 2: extra loss weight on the pixels the subgoal changes from the current image '
                          '(the arm, the hand, what they move); default %(default)s: the plain mean')
+    ap.add_argument('--early-share', type=float, default=TrainConfig.early_share,
+                    help='stage 2: share of each batch from the first two pairs of a demo or rollout (default 0)')
     ap.add_argument('--seed', type=int, default=0)
     ap.add_argument('--sample-every', type=int, default=500)
     ap.add_argument('--checkpoint-every', type=int, default=500)
@@ -295,7 +325,7 @@ def main(argv=None) -> int:
                           seed=args.seed, sample_every=args.sample_every,
                           checkpoint_every=args.checkpoint_every, keyframe_rule=args.keyframe_rule,
                           interval=args.interval, ema=args.ema,
-                          change_weight=args.change_weight)
+                          change_weight=args.change_weight, early_share=args.early_share)
         encoder = representation.load_encoder(args.encoder)
         prediction = {} if args.prediction is None else {'prediction_type': args.prediction}
         if args.init is not None and args.prediction is not None:

@@ -10,7 +10,7 @@ from taksie_learning.checkpoint import CheckpointError
 from taksie_learning.closed_loop import Requests
 
 from taksie_generator.model import load_generator
-from taksie_generator.train import Data, TrainConfig, add_requests, own_requests, train
+from taksie_generator.train import Data, TrainConfig, add_requests, early_pairs, own_requests, pick_pairs, train
 
 from conftest import TINY
 
@@ -18,7 +18,8 @@ from conftest import TINY
 @pytest.mark.parametrize('bad', [dict(stage=3), dict(steps=0), dict(batch=0), dict(sample_steps=0),
                                  dict(keyframe_rule='random'), dict(interval=0), dict(ema=1.0),
                                  dict(change_weight=-1.0), dict(change_weight=float('nan')),
-                                 dict(change_weight=2.0, stage=1)])
+                                 dict(change_weight=2.0, stage=1), dict(early_share=1.5),
+                                 dict(early_share=float('nan')), dict(early_share=0.5, stage=1)])
 def test_bad_training_options_name_the_field(bad):
     with pytest.raises(ValueError, match=next(iter(bad))):
         TrainConfig(**bad)
@@ -132,3 +133,17 @@ def test_requests_of_demos_the_training_does_not_read_are_left_out():
     assert said == ['closed loop: 1 of 4 rollouts left out, their demos held out or not under --bags']
     with pytest.raises(ValueError, match='none of the 1 recorded rollouts'):
         own_requests([('held', 'x')], demos)
+
+
+def test_an_early_share_draws_that_share_of_each_batch_from_the_first_two_pairs():
+    from taksie_generator.data import keyframe_pairs
+    pairs = keyframe_pairs(tiny_data().keys)  # 3 pairs a demo: histories of 1, 2 and 3 frames
+    early = early_pairs(pairs)
+    assert [len(pairs[i].history) for i in early] == [1, 2] * 3
+    rng = np.random.default_rng(0)
+    assert set(pick_pairs(rng, len(pairs), 64, 1.0, early)) <= set(early)
+    drawn = np.concatenate([pick_pairs(rng, len(pairs), 64, 0.5, early) for _ in range(50)])
+    late = 1 - np.isin(drawn, early).mean()  # half uniform (a third of it late), half early
+    assert late == pytest.approx(0.5 / 3, abs=0.03)
+    plain = pick_pairs(np.random.default_rng(1), len(pairs), 64, 0.0, early)
+    assert np.array_equal(plain, np.random.default_rng(1).integers(len(pairs), size=64))  # as before the option
