@@ -22,8 +22,8 @@ label, and success means the detector fired on the way.
 Writes --out/results.jsonl (one line per rollout: success, steps, reflex, the detector's progress
 toward its threshold and its least value (below 0: the scene moved the wrong way), closest and
 final distance of the TCP to the demo's final TCP, the largest contact force), --out/summary.json
-(successes, rollouts and 95 % intervals, overall and per task category), --out/summary.md and --out/summary.png (the rates per category). A rerun of the same
-options and --out resumes: the rollouts in results.jsonl stay and only the others run.
+(successes, rollouts and 95 % intervals, overall and per task category), --out/summary.md and
+--out/summary.png (the rates per category). A rerun of the same options and --out resumes: the rollouts in results.jsonl stay and only the others run.
 """
 from __future__ import annotations
 

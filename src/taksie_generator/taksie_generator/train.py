@@ -154,7 +154,8 @@ def early_pairs(pairs: list) -> np.ndarray:
     return np.array([i for i, p in enumerate(pairs) if len(p.history) <= EARLY_HISTORY], dtype=np.int64)
 
 
-def pick_pairs(rng: np.random.Generator, n_pairs: int, batch: int, share: float, early: np.ndarray) -> np.ndarray:
+def pick_pairs(rng: np.random.Generator, n_pairs: int, batch: int, share: float,
+               early: np.ndarray | None) -> np.ndarray:
     """``batch`` pair indices: uniform, or with ``share`` of them (binomially) from ``early``."""
     if not share:
         return rng.integers(n_pairs, size=batch)
@@ -231,9 +232,9 @@ def train(data: Data, cfg: TrainConfig, gcfg: GeneratorConfig, out: Path, *, nul
         checkpoint.load_optimizer(run_dir, opt)
     scheduler = make_scheduler(gcfg)
     pairs = keyframe_pairs(data.keys) + data.requests
-    early = early_pairs(pairs)
-    if cfg.early_share and not len(early):
-        raise ValueError('early_share: no pair has a history of at most two frames')
+    early = early_pairs(pairs) if cfg.early_share else None
+    if early is not None and not len(early):
+        raise ValueError(f'early_share: no pair has a history of at most {EARLY_HISTORY} frames')
     frames_index = all_frames([len(f) for f in data.frames])
 
     def save() -> None:
