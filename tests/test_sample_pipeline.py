@@ -142,6 +142,9 @@ def test_sim_check_follows_the_committed_generators_subgoals(tmp_path):
     [row] = [json.loads(line) for line in (out / 'results.jsonl').read_text().splitlines()]
     assert row['task'] == 'turn_on_led' and row['steps'] <= 12
     assert row['subgoals'] >= 2  # the first, and at least one the stale evaluator asked for
+    # where the hand stood when the first was left, against the demo's TCP at its first keyframe
+    assert row['first_left_xy_m'] >= 0 and 0 <= row['first_left_yaw_rad'] <= np.pi / 2
+    assert json.loads((out / 'summary.json').read_text())['first_left']['rollouts'] == 1
     # every request recorded, labelled with one of the demo's frames
     [(name, requests)] = closed_loop.load_dir(out / 'requests')
     assert name == row['demo']

@@ -21,8 +21,10 @@ label, and success means the detector fired on the way.
 
 Writes --out/results.jsonl (one line per rollout: success, steps, reflex, the detector's progress
 toward its threshold and its least value (below 0: the scene moved the wrong way), closest and
-final distance of the TCP to the demo's final TCP, the largest contact force), --out/summary.json
-(successes, rollouts and 95 % intervals, overall and per task category), --out/summary.md and
+final distance of the TCP to the demo's final TCP, the largest contact force; with keyframes or
+generated goals also where the hand stood when the first subgoal was left, against the demo's TCP
+at its first keyframe: apart in the plane and in yaw), --out/summary.json (successes, rollouts and
+95 % intervals, overall and per task category, the hand's median errors), --out/summary.md and
 --out/summary.png (the rates per category). A rerun of the same options and --out resumes: the rollouts in results.jsonl stay and only the others run.
 """
 from __future__ import annotations
@@ -40,6 +42,7 @@ import torch
 
 from taksie_common import contract, tasks
 from taksie_demos.operator import Operator, Style, arrange
+from taksie_demos.skills.desk import tcp_yaw
 from taksie_evaluator.core import EvaluatorConfig, ProgressEvaluator
 from taksie_generator.core import SamplingConfig, SubgoalPlanner, text_encoder_for
 from taksie_generator.model import load_generator
@@ -240,19 +243,40 @@ def save_requests(s: Setup, demo: episodes.Episode, frames: list, success: bool)
                      {'demo': demo.name, 'task': demo.metadata['task'], 'success': success})
 
 
-def rollout(s: Setup, demo: episodes.Episode, keyframes: np.ndarray | None) -> dict:
+def hand_error(pose: tuple, demo_pose: np.ndarray) -> dict:
+    """How far the hand ``pose`` (position, quaternion) stands from the demo's TCP ``demo_pose``
+    (7: position, quaternion): apart in the table's plane (m) and in yaw (rad, modulo a half turn:
+    the parallel gripper's fingers look and grasp the same turned by pi)."""
+    turn = tcp_yaw(pose[1]) - tcp_yaw(demo_pose[3:])
+    return {'first_left_xy_m': round(float(np.linalg.norm(pose[0][:2] - demo_pose[:2])), 4),
+            'first_left_yaw_rad': round(abs((turn + np.pi / 2) % np.pi - np.pi / 2), 3)}
+
+
+def rollout(s: Setup, demo: episodes.Episode, key_index: list | None) -> dict:
+    """One rollout from ``demo``'s start; ``key_index``, the demo's keyframes (goals 'keyframes'
+    and 'generated'), also measures where the hand stands when the first subgoal is left against
+    the demo's TCP at its first keyframe (:func:`hand_error`)."""
     task, seed = demo.metadata['task'], int(demo.metadata['seed'])
     ticks = round(s.bridge.config.physics_rate / CONTROL_RATE)
     if not start(s.bridge, task, seed, ticks, demo.metadata.get('start', 'near')):
         return {'task': task, 'seed': seed, 'demo': demo.name, 'success': False, 'progress': 0.0,
                 'reason': 'cannot set up the start scene'}
+    keyframes = demo.frames[key_index] if key_index is not None else None
     replay, goal_for, requested = s.goals == 'replay', demo_goals(s, demo, keyframes), []
     if s.record is not None:  # every request's frame (None: the start's view), kept for its label
         def goal_for(i, frame, ask=goal_for):
             requested.append(s.bridge.world.render() if frame is None else frame)
             return ask(i, requested[-1])
+    left = []  # the TCP when the evaluator first asks for the next subgoal
+    if key_index is not None and len(key_index):
+        def goal_for(i, frame, ask=goal_for):
+            if i == 1 and not left:
+                left.append(s.bridge.tcp_pose())
+            return ask(i, frame)
     row = control(s, task, goal_for, len(demo.actions) if replay else s.steps,
                   demo.ee_pose[-1, :3], demo.actions if replay else None)
+    if left:
+        row.update(hand_error(left[0], demo.ee_pose[key_index[0]]))
     if s.record is not None:
         save_requests(s, demo, requested, row['success'])
     return {'task': task, 'category': row.pop('category'), 'seed': seed, 'demo': demo.name, **row}
@@ -305,9 +329,9 @@ def _run_one(demo: episodes.Episode) -> dict:
     s: Setup = _WORKER['setup']
     renew_bridge(s)
     started = time.monotonic()
-    keyframes = (demo.frames[subgoals.select(s.keyframe_rule, s.encoder.embed, demo.frames, s.interval, demo)]
-                 if s.goals == 'keyframes' or s.keyframes_first else None)
-    row = rollout(s, demo, keyframes)
+    key_index = (subgoals.select(s.keyframe_rule, s.encoder.embed, demo.frames, s.interval, demo)
+                 if s.goals in ('keyframes', 'generated') else None)
+    row = rollout(s, demo, key_index)
     row['wall_s'] = round(time.monotonic() - started, 1)
     return row
 

@@ -36,6 +36,17 @@ def counts(rows: list) -> dict:
     return {'successes': k, 'rollouts': n, 'rate': round(k / max(n, 1), 4), 'ci95': [round(lo, 4), round(hi, 4)]}
 
 
+def first_left(rows: list) -> dict:
+    """Medians of where the hand stood when the first subgoal was left, against the demo's first
+    keyframe (the rows that measured it; empty when none did)."""
+    left = [r for r in rows if 'first_left_xy_m' in r]
+    if not left:
+        return {}
+    return {'first_left': {'rollouts': len(left),
+                           'median_xy_m': round(float(np.median([r['first_left_xy_m'] for r in left])), 4),
+                           'median_yaw_rad': round(float(np.median([r['first_left_yaw_rad'] for r in left])), 3)}}
+
+
 def summary(rows: list, command: str) -> tuple[dict, str]:
     categories = sorted({r.get('category') or tasks.get(r['task']).category for r in rows})
     per_cat = {c: [r for r in rows if (r.get('category') or tasks.get(r['task']).category) == c] for c in categories}
@@ -44,7 +55,7 @@ def summary(rows: list, command: str) -> tuple[dict, str]:
                 reflexes=sum(bool(r.get('reflex')) for r in rows),
                 median_progress_of_failures=round(float(np.median([r.get('progress', 0.0) for r in failed])), 3)
                 if failed else None,
-                categories={c: counts(v) for c, v in per_cat.items()})
+                categories={c: {**counts(v), **first_left(v)} for c, v in per_cat.items()}, **first_left(rows))
     if rows and all('reached_at_once' in r for r in rows):  # goals judged by the evaluator
         data.update(subgoals=sum(r['subgoals'] for r in rows),
                     reached_at_once=sum(r['reached_at_once'] for r in rows))

@@ -74,10 +74,12 @@ class Recorder:
         return Command(pos + np.array([0.0, 0.01, 0.0]), quat, 1.0, False)
 
 
-def drawer_demo():
-    """A stand-in demo of `open_drawer` (seed 3): its start scene, no frames worth showing."""
-    return SimpleNamespace(metadata={'task': 'open_drawer', 'seed': 3}, name='d', frames=np.zeros((2, 96, 96, 3), np.uint8),
-                           ee_pose=np.zeros((2, 7)), actions=np.zeros((1, 7)))
+def drawer_demo(frames: int = 2):
+    """A stand-in demo of `open_drawer` (seed 3): its start scene; frame i all of value i, its
+    TCP at rest at the origin."""
+    return SimpleNamespace(metadata={'task': 'open_drawer', 'seed': 3}, name='d',
+                           frames=np.arange(frames, dtype=np.uint8)[:, None, None, None] * np.ones((1, 96, 96, 3), np.uint8),
+                           ee_pose=np.tile([0.0, 0, 0, 0, 0, 0, 1], (frames, 1)), actions=np.zeros((1, 7)))
 
 
 @pytest.mark.parametrize('delay', [0, 2])
@@ -139,11 +141,9 @@ class Requester:
 def test_a_requested_subgoal_takes_effect_the_subgoal_delay_later(bridge, delay, expected):
     """Asked for at step 1, the next keyframe reaches the policy at step 1 + delay, and no second
     request is made while one is on its way."""
-    demo = drawer_demo()
-    keyframes = np.arange(10, dtype=np.uint8)[:, None, None, None] * np.ones((1, 96, 96, 3), np.uint8)
     step = Recorder()
     rollout(Setup(bridge, 'keyframes', step, Requester(), None, 8, SafetyConfig(), True, subgoal_delay=delay),
-            demo, keyframes)
+            drawer_demo(10), list(range(10)))
     assert [int(g[0, 0, 0]) for g in step.goals] == expected
 
 
@@ -157,10 +157,31 @@ class Holder(Requester):
 @pytest.mark.parametrize('evaluator, delay, expected', [(Requester(), 0, (8, 7)), (Requester(), 3, (2, 2)),
                                                         (Holder(), 0, (1, 0))])
 def test_a_rollout_counts_the_subgoals_reached_on_their_first_frame(bridge, evaluator, delay, expected):
-    keyframes = np.arange(10, dtype=np.uint8)[:, None, None, None] * np.ones((1, 96, 96, 3), np.uint8)
     row = rollout(Setup(bridge, 'keyframes', Recorder(), evaluator, None, 8, SafetyConfig(), True,
-                        subgoal_delay=delay), drawer_demo(), keyframes)
+                        subgoal_delay=delay), drawer_demo(10), list(range(10)))
     assert (row['subgoals'], row['reached_at_once']) == expected
+    # where the hand stood when the first subgoal was left: only once one was left
+    assert ('first_left_xy_m' in row) == (expected[0] > 1)
+
+
+def test_a_rollout_measures_the_hand_against_the_first_keyframe_when_its_first_subgoal_is_left(bridge):
+    """The TCP at the first request, against the demo's TCP at its first keyframe (here the start
+    TCP itself, so the error is the Recorder's one step of 1 cm along y)."""
+    assert start(bridge, 'open_drawer', 3, ticks=16)
+    pos, quat = bridge.tcp_pose()
+    demo = drawer_demo(10)
+    demo.ee_pose[:] = np.concatenate([pos, quat])
+    row = rollout(Setup(bridge, 'keyframes', Recorder(), Requester(), None, 3, SafetyConfig(), True), demo, [4, 9])
+    assert 0.002 < row['first_left_xy_m'] < 0.012 and row['first_left_yaw_rad'] < 0.02
+
+
+def test_hand_error_is_planar_distance_and_yaw_modulo_a_half_turn():
+    from taksie_bringup.sim_check import hand_error
+    from taksie_demos.skills.desk import tcp_quat
+    err = hand_error((np.array([0.53, 0.04, 0.2]), tcp_quat(np.pi + 0.1)), np.array([0.5, 0, 0.1, *tcp_quat(0.0)]))
+    assert err['first_left_xy_m'] == pytest.approx(0.05) and err['first_left_yaw_rad'] == pytest.approx(0.1, abs=1e-3)
+    assert hand_error((np.zeros(3), tcp_quat(-0.7)), np.array([0, 0, 0, *tcp_quat(0.2)]))['first_left_yaw_rad'] \
+        == pytest.approx(0.9, abs=1e-3)
 
 
 def test_the_evaluator_defaults_are_those_of_evaluates_methods():
@@ -215,3 +236,13 @@ def test_keyframes_first_needs_generated_goals(capsys):
         with pytest.raises(SystemExit) as exit_:
             main(argv)
         assert exit_.value.code == 2 and '--keyframes-first needs --goals generated' in capsys.readouterr().err
+
+
+def test_the_summary_gives_the_hands_median_errors_per_category_where_rows_measured_them():
+    from taksie_bringup.sim_report import summary
+    rows = [{'task': 'rotate_red_block_left', 'seed': i, 'success': i == 0, 'first_left_xy_m': 0.01 * (i + 1),
+             'first_left_yaw_rad': 0.1 * (i + 1)} for i in range(3)] + [{'task': 'open_drawer', 'seed': 9, 'success': True}]
+    data, _ = summary(rows, 'sim_check')
+    assert data['first_left'] == {'rollouts': 3, 'median_xy_m': 0.02, 'median_yaw_rad': 0.2}
+    assert data['categories']['rotate']['first_left']['rollouts'] == 3
+    assert 'first_left' not in data['categories'][tasks.get('open_drawer').category]
