@@ -42,7 +42,6 @@ import torch
 
 from taksie_common import contract, tasks
 from taksie_demos.operator import Operator, Style, arrange
-from taksie_demos.skills.desk import tcp_yaw
 from taksie_evaluator.core import EvaluatorConfig, ProgressEvaluator
 from taksie_generator.core import SamplingConfig, SubgoalPlanner, text_encoder_for
 from taksie_generator.model import load_generator
@@ -56,7 +55,7 @@ from taksie_sim_bridge.world import CameraSpec, WristCameraSpec
 
 
 from .methods import GENERATED, PROGRESS
-from .sim_report import earlier_rows, record
+from .sim_report import earlier_rows, hand_error, record
 
 CONTROL_RATE = contract.CONTROL_RATE
 SETTLE_TICKS = 48  # 0.2 s at 240 Hz, as the operator's SETTLE_START
@@ -241,15 +240,6 @@ def save_requests(s: Setup, demo: episodes.Episode, frames: list, success: bool)
     closed_loop.save(s.record / f'{demo.name}.safetensors',
                      closed_loop.Requests(np.stack(frames), targets, demo.instruction),
                      {'demo': demo.name, 'task': demo.metadata['task'], 'success': success})
-
-
-def hand_error(pose: tuple, demo_pose: np.ndarray) -> dict:
-    """How far the hand ``pose`` (position, quaternion) stands from the demo's TCP ``demo_pose``
-    (7: position, quaternion): apart in the table's plane (m) and in yaw (rad, modulo a half turn:
-    the parallel gripper's fingers look and grasp the same turned by pi)."""
-    turn = tcp_yaw(pose[1]) - tcp_yaw(demo_pose[3:])
-    return {'first_left_xy_m': round(float(np.linalg.norm(pose[0][:2] - demo_pose[:2])), 4),
-            'first_left_yaw_rad': round(abs((turn + np.pi / 2) % np.pi - np.pi / 2), 3)}
 
 
 def rollout(s: Setup, demo: episodes.Episode, key_index: list | None) -> dict:

@@ -9,6 +9,7 @@ import numpy as np
 
 from taksie_common import tasks
 from taksie_common.report import rate_cell, read_rows, table, wilson
+from taksie_demos.skills.desk import tcp_yaw
 
 RUN_FILE = 'run.json'  # the options a run's rows were made with
 
@@ -34,6 +35,15 @@ def counts(rows: list) -> dict:
     k, n = sum(r['success'] for r in rows), len(rows)
     lo, hi = wilson(k, n)
     return {'successes': k, 'rollouts': n, 'rate': round(k / max(n, 1), 4), 'ci95': [round(lo, 4), round(hi, 4)]}
+
+
+def hand_error(pose: tuple, demo_pose: np.ndarray) -> dict:
+    """How far the hand ``pose`` (position, quaternion) stands from the demo's TCP ``demo_pose``
+    (7: position, quaternion): apart in the table's plane (m) and in yaw (rad, modulo a half turn:
+    the parallel gripper's fingers look and grasp the same turned by pi)."""
+    turn = tcp_yaw(pose[1]) - tcp_yaw(demo_pose[3:])
+    return {'first_left_xy_m': round(float(np.linalg.norm(pose[0][:2] - demo_pose[:2])), 4),
+            'first_left_yaw_rad': round(abs((turn + np.pi / 2) % np.pi - np.pi / 2), 3)}
 
 
 def first_left(rows: list) -> dict:

@@ -176,7 +176,7 @@ def test_a_rollout_measures_the_hand_against_the_first_keyframe_when_its_first_s
 
 
 def test_hand_error_is_planar_distance_and_yaw_modulo_a_half_turn():
-    from taksie_bringup.sim_check import hand_error
+    from taksie_bringup.sim_report import hand_error
     from taksie_demos.skills.desk import tcp_quat
     err = hand_error((np.array([0.53, 0.04, 0.2]), tcp_quat(np.pi + 0.1)), np.array([0.5, 0, 0.1, *tcp_quat(0.0)]))
     assert err['first_left_xy_m'] == pytest.approx(0.05) and err['first_left_yaw_rad'] == pytest.approx(0.1, abs=1e-3)
