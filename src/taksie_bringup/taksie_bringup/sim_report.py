@@ -77,6 +77,9 @@ def summary(rows: list, command: str) -> tuple[dict, str]:
                     data['median_progress_of_failures'], f'{100 * np.median(closest):.1f} cm' if closest else '']]),
             f'Subgoals: {data["subgoals"]}, of them reached on their first frame: {data["reached_at_once"]}.\n'
             if 'subgoals' in data else '',
+            f'The hand when the first subgoal was left, from the demo\'s TCP at its first keyframe (median of '
+            f'{data["first_left"]["rollouts"]}): {100 * data["first_left"]["median_xy_m"]:.1f} cm in the plane, '
+            f'{data["first_left"]["median_yaw_rad"]:.2f} rad in yaw.\n' if 'first_left' in data else '',
             table(['category', 'success (95 % CI)'], [[c, rate_cell(sum(r['success'] for r in v), len(v))]
                                                       for c, v in per_cat.items()]),
             table(['task', 'seed', 'success', 'steps', 'progress', 'reflex', 'closest (cm)', 'subgoals (at once)'],

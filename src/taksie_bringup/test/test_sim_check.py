@@ -242,7 +242,8 @@ def test_the_summary_gives_the_hands_median_errors_per_category_where_rows_measu
     from taksie_bringup.sim_report import summary
     rows = [{'task': 'rotate_red_block_left', 'seed': i, 'success': i == 0, 'first_left_xy_m': 0.01 * (i + 1),
              'first_left_yaw_rad': 0.1 * (i + 1)} for i in range(3)] + [{'task': 'open_drawer', 'seed': 9, 'success': True}]
-    data, _ = summary(rows, 'sim_check')
+    data, text = summary(rows, 'sim_check')
     assert data['first_left'] == {'rollouts': 3, 'median_xy_m': 0.02, 'median_yaw_rad': 0.2}
+    assert '(median of 3): 2.0 cm in the plane, 0.20 rad in yaw' in text
     assert data['categories']['rotate']['first_left']['rollouts'] == 3
     assert 'first_left' not in data['categories'][tasks.get('open_drawer').category]
