@@ -230,11 +230,10 @@ def demo_goals(s: Setup, demo: episodes.Episode, keyframes: np.ndarray | None):
     return lambda i, frame: demo.frames[-1] if i == 0 else None
 
 
-def save_requests(s: Setup, demo: episodes.Episode, frames: list, success: bool) -> None:
+def save_requests(s: Setup, demo: episodes.Episode, keys: list, frames: list, success: bool) -> None:
     """The rollout's requests (``frames``, the start first), each labelled with the demo's next
-    keyframe not reached yet (:func:`taksie_learning.closed_loop.label`), to ``s.record``."""
+    keyframe (of ``keys``) not reached yet (:func:`taksie_learning.closed_loop.label`), to ``s.record``."""
     emb = s.encoder.embed(demo.frames)
-    keys = subgoals.select(s.keyframe_rule, lambda _frames: emb, demo.frames, s.interval, demo)
     at = s.encoder.embed(np.stack(frames))
     targets = demo.frames[[closed_loop.label(f, emb, keys, s.evaluator.config.delta) for f in at]]
     closed_loop.save(s.record / f'{demo.name}.safetensors',
@@ -268,7 +267,7 @@ def rollout(s: Setup, demo: episodes.Episode, key_index: list | None) -> dict:
     if left:
         row.update(hand_error(left[0], demo.ee_pose[key_index[0]]))
     if s.record is not None:
-        save_requests(s, demo, requested, row['success'])
+        save_requests(s, demo, key_index, requested, row['success'])
     return {'task': task, 'category': row.pop('category'), 'seed': seed, 'demo': demo.name, **row}
 
 
