@@ -279,7 +279,8 @@ def make_planner(args, encoder) -> SubgoalPlanner:
     model = load_generator(args.generator)
     return SubgoalPlanner(model, encoder, text_encoder_for(model.config), SamplingConfig(
         steps=args.generator_steps, text_scale=args.text_scale, image_scale=args.image_scale,
-        seed=args.generator_seed, candidates=args.generator_candidates, history_merge=args.history_merge))
+        seed=args.generator_seed, candidates=args.generator_candidates, history_merge=args.history_merge,
+        eta=args.generator_eta))
 
 
 def _init_worker(args) -> None:
@@ -369,6 +370,8 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument('--generator-candidates', type=int, default=SamplingConfig.candidates,
                     help='generated goals: samples per subgoal, the medoid in M kept, as the generator '
                          'node\'s candidates')
+    ap.add_argument('--generator-eta', type=float, default=SamplingConfig.eta,
+                    help='generated goals: noise of each DDIM step, as the generator node\'s eta')
     ap.add_argument('--history-merge', type=float, default=SamplingConfig.history_merge,
                     help='generated goals: similarity in M at which a frame replaces the history\'s last point '
                          'instead of extending it, as the generator node\'s history_merge (default: never)')

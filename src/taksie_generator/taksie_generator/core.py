@@ -39,6 +39,7 @@ class SamplingConfig:
     progress: bool = True  # the GRU reads the history (ablation "w/o progress encoder": empty history)
     candidates: int = 1  # samples per subgoal; above 1 the medoid in M is kept
     history_merge: float | None = None  # similarity in M at which a frame replaces the last history point
+    eta: float = 0.0  # noise of each DDIM step: 0 deterministic, 1 ancestral (DDPM-like)
 
     def __post_init__(self) -> None:
         for name in ('steps', 'candidates'):
@@ -51,6 +52,8 @@ class SamplingConfig:
             value = getattr(self, name)
             if not np.isfinite(value) or value < 0:
                 raise ValueError(f'{name}: must be a finite number >= 0, got {value!r}')
+        if not (isinstance(self.eta, (int, float)) and 0 <= self.eta <= 1):
+            raise ValueError(f'eta: must lie in [0, 1], got {self.eta!r}')
 
 
 @dataclass(frozen=True)
@@ -157,7 +160,7 @@ class SubgoalPlanner:
         images = sample(self.model, self.scheduler, current, tokens.expand(k, -1, -1), mask.expand(k, -1),
                         neg_tokens, neg_mask, torch.as_tensor(history)[None].expand(k, -1, -1),
                         torch.tensor([history_len] * k), steps=s.steps, text_scale=s.text_scale,
-                        image_scale=s.image_scale, seed=s.seed + self._made,
+                        image_scale=s.image_scale, seed=s.seed + self._made, eta=s.eta,
                         interrupt=interrupt).numpy()
         image = images[medoid(self.encoder, images)]
         self._features, self._made = features, self._made + 1

@@ -55,6 +55,8 @@ PARAMETERS = {
     'history_merge': (0.0, float_param(0.0, 1.0, 'similarity in M at which a request\'s frame replaces the '
                                                  'history\'s last point instead of extending it (0: never, '
                                                  'the paper\'s history)')),
+    'eta': (_SAMPLING.eta, float_param(0.0, 1.0, 'noise of each DDIM step (0: deterministic DDIM, 1: '
+                                               'ancestral, as DDPM; drawn from the seed)')),
     'negative_prompts': (_SAMPLING.negative_prompts, text_param('antonym negative prompts from the task table')),
     'progress': (_SAMPLING.progress, text_param('feed the progress history to the GRU (false: the ablation)')),
     'image_topic': (c.CAMERA_IMAGE.topic, text_param('camera image topic')),
@@ -82,7 +84,7 @@ class GeneratorNode(Node):
             model, representation.load_encoder(p['encoder']), text_encoder_for(model.config, p['text_encoder']),
             SamplingConfig(steps=p['steps'], text_scale=p['text_scale'], image_scale=p['image_scale'],
                            seed=p['seed'], candidates=p['candidates'], history_merge=p['history_merge'] or None,
-                           negative_prompts=bool(p['negative_prompts']), progress=bool(p['progress'])))
+                           eta=p['eta'], negative_prompts=bool(p['negative_prompts']), progress=bool(p['progress'])))
         self.pub_subgoal = self.create_publisher(Image, c.SUBGOAL.topic, profile(c.SUBGOAL))
         self.pub_info = self.create_publisher(String, c.SUBGOAL_INFO.topic, profile(c.SUBGOAL_INFO))
         self.create_subscription(String, c.COMMAND.topic, self._on_command, profile(c.COMMAND))

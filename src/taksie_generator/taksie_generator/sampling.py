@@ -126,20 +126,23 @@ def sample(eps_fn: EpsFn, scheduler: DDIMScheduler, current, text_tokens: torch.
            text_mask: torch.Tensor, negative_tokens: torch.Tensor, negative_mask: torch.Tensor,
            history: torch.Tensor, history_len: torch.Tensor, *, steps: int = 50,
            text_scale: float = TEXT_SCALE, image_scale: float = IMAGE_SCALE,
-           seed: int | torch.Generator | None = 0,
+           seed: int | torch.Generator | None = 0, eta: float = 0.0,
            interrupt: Callable[[], bool] | None = None) -> torch.Tensor:
     """Generate subgoal images: uint8 ``(B, H, W, 3)`` from current frames uint8 ``(B, H, W, 3)``.
 
     ``text_tokens``/``text_mask`` ``(B, L, D)``/``(B, L)`` encode the command;
     ``negative_tokens``/``negative_mask`` the negative prompt, same shapes or ``(L, D)``/``(L,)``
     to share one (encode ``['']`` when there is none); ``history (B, K, F)``, ``history_len (B,)``.
-    ``seed`` (an int or a CPU ``torch.Generator``) fixes the initial noise; DDIM with eta 0 adds none.
+    ``seed`` (an int or a CPU ``torch.Generator``) fixes the initial noise and, with ``eta`` > 0, the
+    noise every DDIM step adds (eta 0: deterministic DDIM; 1: as DDPM's ancestral steps).
     ``interrupt`` is asked before every denoising step; when it returns True, :class:`Interrupted`
     is raised.
     """
     # 1. check and prepare inputs
     if steps < 1:
         raise ValueError(f'steps: must be >= 1, got {steps}')
+    if not 0 <= eta <= 1:
+        raise ValueError(f'eta: must lie in [0, 1], got {eta!r}')
     image = images_to_tensor(current)
     encode, decode = getattr(eps_fn, 'encode', None), getattr(eps_fn, 'decode', None)
     if encode is not None:  # a SubgoalGenerator: its diffusion space (pixels or VAE latents)
@@ -161,7 +164,8 @@ def sample(eps_fn: EpsFn, scheduler: DDIMScheduler, current, text_tokens: torch.
     mask3 = torch.cat([negative_mask, negative_mask, text_mask])
     history3, len3 = history.repeat(3, 1, 1), history_len.repeat(3)
     # 3. initial noise and timesteps
-    x = torch.randn(image.shape, generator=_generator(seed))
+    generator = _generator(seed)
+    x = torch.randn(image.shape, generator=generator)
     scheduler.set_timesteps(steps)
     # 4. denoise
     for t in scheduler.timesteps:
@@ -170,6 +174,6 @@ def sample(eps_fn: EpsFn, scheduler: DDIMScheduler, current, text_tokens: torch.
         e = eps_fn(x.repeat(3, 1, 1, 1), t.expand(3 * b), image3, tokens3, mask3, history3, len3)
         e_uncond, e_image, e_full = e.chunk(3)
         eps = combine_guidance(e_uncond, e_image, e_full, text_scale=text_scale, image_scale=image_scale)
-        x = scheduler.step(eps, t, x, eta=0.0, return_dict=False)[0]
+        x = scheduler.step(eps, t, x, eta=eta, generator=generator, return_dict=False)[0]
     # 5. back to images
     return tensor_to_images(decode(x) if decode is not None else x)
