@@ -68,6 +68,19 @@ def test_planner_grows_the_history_and_is_seeded(parts, text):
     assert np.array_equal(planner.next(FRAME).image, b.image)
 
 
+def test_the_planner_samples_with_eta_from_its_seed(parts, text):
+    model, encoder = parts
+    made = []
+    for eta in (0.0, 1.0, 1.0):
+        planner = SubgoalPlanner(model, encoder, text, SamplingConfig(steps=2, eta=eta))
+        planner.begin('open the drawer')
+        made.append(planner.next(FRAME).image)
+    assert not np.array_equal(made[0], made[1]) and np.array_equal(made[1], made[2])
+    for bad in (-0.5, 2.0, float('nan')):
+        with pytest.raises(ValueError, match='eta'):
+            SamplingConfig(eta=bad)
+
+
 def test_the_medoid_is_the_image_most_like_the_others(parts):
     _, encoder = parts
     rng = np.random.default_rng(1)

@@ -82,6 +82,22 @@ def test_model_sampling_shapes_range_and_determinism(tiny_config):
     assert int(a.min()) >= 0 and int(a.max()) <= 255 and a.float().std() > 0
 
 
+def test_eta_adds_seeded_noise_to_every_step(tiny_config):
+    torch.manual_seed(0)
+    model = SubgoalGenerator(tiny_config).eval()
+    cond = conditioning(tiny_config)
+    sched = make_scheduler(tiny_config)
+    plain = sample(model, sched, **cond, steps=3, seed=7)
+    noisy = sample(model, sched, **cond, steps=3, seed=7, eta=1.0)
+    assert torch.equal(plain, sample(model, sched, **cond, steps=3, seed=7, eta=0.0))
+    assert not torch.equal(plain, noisy)  # same initial noise, the steps' noise differs
+    assert torch.equal(noisy, sample(model, sched, **cond, steps=3, seed=7, eta=1.0))  # drawn from the seed
+    assert not torch.equal(noisy, sample(model, sched, **cond, steps=3, seed=8, eta=1.0))
+    for bad in (-0.1, 1.5, float('nan')):
+        with pytest.raises(ValueError, match='eta'):
+            sample(model, sched, **cond, steps=2, eta=bad)
+
+
 def test_sample_rejects_mismatched_negative(tiny_config):
     cond = conditioning(tiny_config)
     cond['negative_tokens'] = torch.zeros(3, tiny_config.text_dim)
