@@ -11,6 +11,7 @@ generator:
     seed: 0  # subgoal i of an episode samples with seed + i
     candidates: 1  # samples per subgoal; above 1 the medoid in M is published (K times the sampling)
     history_merge: 0.0  # M similarity at which a frame replaces the last history point (0: never, the paper's)
+    eta: 0.0  # noise of each DDIM step (0: deterministic DDIM, 1: ancestral, as DDPM), drawn from the seed
     negative_prompts: true  # antonym negative prompts from the task table
     progress: true  # feed the progress history to the GRU (false: the ablation)
     image_topic: "/camera/color/image_raw"
