@@ -206,9 +206,10 @@ def test_the_generated_goals_planner_samples_with_the_options_settings(tmp_path)
         image_size=16, block_out_channels=(16, 32), attention_levels=(False, True), heads=2, norm_num_groups=8,
         text_dim=384, cross_attention_dim=16, feature_dim=6, progress_dim=8, gru_layers=1, num_train_timesteps=100)))
     args = SimpleNamespace(generator=tmp_path, generator_steps=3, text_scale=1.2, image_scale=1.1, generator_seed=1000,
-                           generator_candidates=4, history_merge=0.98)
+                           generator_candidates=4, history_merge=0.98, generator_eta=0.5)
     s = make_planner(args, SimpleNamespace(dim=6)).sampling
-    assert (s.steps, s.text_scale, s.image_scale, s.seed, s.candidates, s.history_merge) == (3, 1.2, 1.1, 1000, 4, 0.98)
+    assert ((s.steps, s.text_scale, s.image_scale, s.seed, s.candidates, s.history_merge, s.eta)
+            == (3, 1.2, 1.1, 1000, 4, 0.98, 0.5))
 
 
 def test_keyframes_first_hands_over_the_demos_keyframes_then_taksies_subgoals():
