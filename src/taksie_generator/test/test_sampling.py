@@ -69,11 +69,15 @@ def test_guidance_changes_the_output(tiny_config):
     assert not torch.equal(a, b)
 
 
-def test_model_sampling_shapes_range_and_determinism(tiny_config):
+@pytest.fixture
+def tiny_model(tiny_config):
+    """An untrained generator (seeded weights), its conditioning and its scheduler."""
     torch.manual_seed(0)
-    model = SubgoalGenerator(tiny_config).eval()
-    cond = conditioning(tiny_config)
-    sched = make_scheduler(tiny_config)
+    return SubgoalGenerator(tiny_config).eval(), conditioning(tiny_config), make_scheduler(tiny_config)
+
+
+def test_model_sampling_shapes_range_and_determinism(tiny_model):
+    model, cond, sched = tiny_model
     a = sample(model, sched, **cond, steps=3, seed=7)
     b = sample(model, sched, **cond, steps=3, seed=torch.Generator().manual_seed(7))
     c = sample(model, sched, **cond, steps=3, seed=8)
@@ -82,11 +86,8 @@ def test_model_sampling_shapes_range_and_determinism(tiny_config):
     assert int(a.min()) >= 0 and int(a.max()) <= 255 and a.float().std() > 0
 
 
-def test_eta_adds_seeded_noise_to_every_step(tiny_config):
-    torch.manual_seed(0)
-    model = SubgoalGenerator(tiny_config).eval()
-    cond = conditioning(tiny_config)
-    sched = make_scheduler(tiny_config)
+def test_eta_adds_seeded_noise_to_every_step(tiny_model):
+    model, cond, sched = tiny_model
     plain = sample(model, sched, **cond, steps=3, seed=7)
     noisy = sample(model, sched, **cond, steps=3, seed=7, eta=1.0)
     assert torch.equal(plain, sample(model, sched, **cond, steps=3, seed=7, eta=0.0))
