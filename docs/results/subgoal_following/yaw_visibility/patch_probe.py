@@ -36,9 +36,7 @@ def render(n, seed0):
             b = st.blocks[name]
             if where(b) != 'table':
                 continue
-            x, y, z, qw = b.quat
-            yaw = math.atan2(2 * (qw * z + x * y), 1 - 2 * (y * y + z * z))
-            rows.append(dict(ims=ims, k=k, yaw=yaw, uv=project(w._view, w._proj, b.pos)))
+            rows.append(dict(ims=ims, k=k, yaw=b.yaw, uv=project(w._view, w._proj, b.pos)))
     w.close()
     return rows
 
@@ -47,12 +45,12 @@ def patches(rows, size, extent):
     """(N, 3, p, p) patches of `extent` (fraction of the image width) around each block."""
     src = 'static96' if size <= 96 else 'static192'
     p = max(4, int(round(extent * size)))
+    scenes = {id(r['ims']): r['ims'][src] for r in rows}  # a scene's blocks share its frame
+    resized = dict(zip(scenes, resize_frames(np.stack(list(scenes.values())), size)))
     out, keep = [], []
     for i, r in enumerate(rows):
         u, v, front = r['uv']
-        im = r['ims'][src]
-        if im.shape[0] != size:
-            im = resize_frames(im[None], size)[0]
+        im = resized[id(r['ims'])]
         cx, cy = int(round(u * size)), int(round(v * size))
         x0, y0 = cx - p // 2, cy - p // 2
         if not front or x0 < 0 or y0 < 0 or x0 + p > size or y0 + p > size:
@@ -63,7 +61,7 @@ def patches(rows, size, extent):
 
 
 class Net(nn.Module):
-    def __init__(self, p):
+    def __init__(self):
         super().__init__()
         self.up = nn.Upsample(size=(32, 32), mode='bilinear', align_corners=False)
         layers, c = [], 3
@@ -71,11 +69,11 @@ class Net(nn.Module):
             layers += [nn.Conv2d(c, k, 3, 1, 1), nn.GroupNorm(8, k), nn.SiLU(), nn.MaxPool2d(2)]
             c = k
         self.conv = nn.Sequential(*layers)
-        self.head = nn.Sequential(nn.Flatten(), nn.Linear(c * 16 + 3, 256), nn.SiLU(), nn.Linear(256, 2))
+        self.head = nn.Sequential(nn.Linear(c * 16 + 3, 256), nn.SiLU(), nn.Linear(256, 2))
 
     def forward(self, x, k):
         h = self.conv(self.up(x)).flatten(1)
-        return self.head[1:](torch.cat([h, nn.functional.one_hot(k, 3).float()], 1))
+        return self.head(torch.cat([h, nn.functional.one_hot(k, 3).float()], 1))
 
 
 def err(pred, yaw):
@@ -88,7 +86,7 @@ def run(train, test, size, extent, steps=2000, seed=0):
     xa, ka_ = patches(train, size, extent); xb, kb_ = patches(test, size, extent)
     ka = torch.tensor([train[i]['k'] for i in ka_]); ya = torch.tensor([train[i]['yaw'] for i in ka_]).float()
     kb = torch.tensor([test[i]['k'] for i in kb_]); yb = torch.tensor([test[i]['yaw'] for i in kb_]).float()
-    net = Net(xa.shape[-1]); opt = torch.optim.AdamW(net.parameters(), 1e-3, weight_decay=1e-4)
+    net = Net(); opt = torch.optim.AdamW(net.parameters(), 1e-3, weight_decay=1e-4)
     sched = torch.optim.lr_scheduler.OneCycleLR(opt, 2e-3, total_steps=steps)
     g = torch.Generator().manual_seed(seed)
     for step in range(steps):
