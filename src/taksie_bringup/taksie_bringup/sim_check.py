@@ -365,8 +365,8 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument('--generator-steps', type=int, default=SamplingConfig.steps,
                     help='generated goals: DDIM steps per subgoal, as the generator node\'s steps')
     ap.add_argument('--generator-seed', type=int, default=SamplingConfig.seed,
-                    help='generated goals: seed of the first subgoal (subgoal i uses seed + i), as the '
-                         'generator node\'s seed')
+                    help='generated goals: sampling seed (with the first frame and i, subgoal i\'s), as '
+                         'the generator node\'s seed')
     ap.add_argument('--generator-candidates', type=int, default=SamplingConfig.candidates,
                     help='generated goals: samples per subgoal, the medoid in M kept, as the generator '
                          'node\'s candidates')

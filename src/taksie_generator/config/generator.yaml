@@ -8,7 +8,7 @@ generator:
     steps: 10  # DDIM steps (the paper uses 50; see the README for the latency)
     text_scale: 1.5  # text guidance s_txt (paper: 2.5)
     image_scale: 1.5  # image guidance s_img (paper: 2.5)
-    seed: 0  # subgoal i of an episode samples with seed + i
+    seed: 0  # subgoal i samples with a seed drawn from (seed, the episode's first frame, i)
     candidates: 1  # samples per subgoal; above 1 the medoid in M is published (K times the sampling)
     history_merge: 0.0  # M similarity at which a frame replaces the last history point (0: never, the paper's)
     eta: 0.0  # noise of each DDIM step (0: deterministic DDIM, 1: ancestral, as DDPM), drawn from the seed

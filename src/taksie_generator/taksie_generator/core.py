@@ -3,8 +3,11 @@
 `begin(instruction)` starts an episode: the command and its negative prompt are encoded once and
 the progress history is emptied. Each `next(frame)` appends the frame to the history (the frames at
 which subgoals were generated, as in training: `data.keyframe_pairs`), embeds it with the
-representation M for the GRU, and samples the next subgoal. Subgoal `i` of an episode uses seed
-`seed + i`, so a rerun with the same frames gives the same images. With `candidates` K > 1 each
+representation M for the GRU, and samples the next subgoal. Subgoal `i` of an episode samples with
+a seed drawn from (`seed`, the episode's first frame, `i`): a rerun with the same frames gives the
+same images, and episodes from different starts draw independent noise (with `seed + i` alone every
+episode's first subgoal began from one noise image, so that one evaluation run measured one draw
+for all its starts). With `candidates` K > 1 each
 subgoal is the medoid of K samples in M (the one most like the others): the sampler's mode rather
 than one draw of it. With `history_merge` m, a frame at least m similar in M to the history's last
 point replaces it instead of extending the history: a robot standing still adds no progress.
@@ -12,6 +15,7 @@ point replaces it instead of extending the history: a robot standing still adds 
 from __future__ import annotations
 
 import time
+import zlib
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -34,7 +38,7 @@ class SamplingConfig:
     steps: int = 10
     text_scale: float = TEXT_SCALE
     image_scale: float = IMAGE_SCALE
-    seed: int = 0
+    seed: int = 0  # with the episode's first frame and the subgoal's index: subgoal_seed
     negative_prompts: bool = True  # antonym negative prompts from the task table (ablation: off)
     progress: bool = True  # the GRU reads the history (ablation "w/o progress encoder": empty history)
     candidates: int = 1  # samples per subgoal; above 1 the medoid in M is kept
@@ -81,6 +85,13 @@ def check_frame(frame: np.ndarray) -> np.ndarray:
     return frame
 
 
+def subgoal_seed(seed: int, first_frame: np.ndarray, index: int) -> int:
+    """The sampling seed of subgoal ``index`` of an episode whose first request came with
+    ``first_frame``: drawn from ``seed``, a CRC-32 of that frame's bytes and ``index``."""
+    key = zlib.crc32(np.ascontiguousarray(first_frame).tobytes())
+    return int(np.random.SeedSequence([seed, key, index]).generate_state(1)[0])
+
+
 def medoid(encoder, images: np.ndarray) -> int:
     """Index of the image of uint8 ``(K, H, W, 3)`` whose embedding in ``encoder`` is the most
     similar to the others' (summed cosine similarity); 0 for one image."""
@@ -112,6 +123,7 @@ class SubgoalPlanner:
         self.instruction: str | None = None
         self._features: list[np.ndarray] = []  # M of the history's frames
         self._made = 0  # subgoals made in this episode
+        self._first: np.ndarray | None = None  # the frame of the episode's first request
         self._tokens = self._negative = None
 
     @property
@@ -133,7 +145,7 @@ class SubgoalPlanner:
         self._tokens = (tokens[:1], mask[:1])
         self._negative = (tokens[1], mask[1], negative)
         self.instruction = instruction
-        self._features, self._made = [], 0
+        self._features, self._made, self._first = [], 0, None
 
     def next(self, frame: np.ndarray, *, interrupt: Callable[[], bool] | None = None) -> Subgoal:
         """The next subgoal from the current camera ``frame`` (uint8 ``(H, W, 3)``, any size).
@@ -145,6 +157,7 @@ class SubgoalPlanner:
         if self.instruction is None:
             raise ValueError('no instruction: call begin() first')
         frame = check_frame(frame)
+        first = frame if self._first is None else self._first
         start = time.perf_counter()
         cfg, s = self.model.config, self.sampling
         feature = self.encoder.embed(frame[None])[0].astype(np.float32)
@@ -160,9 +173,9 @@ class SubgoalPlanner:
         images = sample(self.model, self.scheduler, current, tokens.expand(k, -1, -1), mask.expand(k, -1),
                         neg_tokens, neg_mask, torch.as_tensor(history)[None].expand(k, -1, -1),
                         torch.tensor([history_len] * k), steps=s.steps, text_scale=s.text_scale,
-                        image_scale=s.image_scale, seed=s.seed + self._made, eta=s.eta,
+                        image_scale=s.image_scale, seed=subgoal_seed(s.seed, first, self._made), eta=s.eta,
                         interrupt=interrupt).numpy()
         image = images[medoid(self.encoder, images)]
-        self._features, self._made = features, self._made + 1
+        self._features, self._made, self._first = features, self._made + 1, first
         return Subgoal(image, self._made - 1, self.instruction, negative, history_len,
                        time.perf_counter() - start)

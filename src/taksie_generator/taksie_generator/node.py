@@ -49,7 +49,7 @@ PARAMETERS = {
     'steps': (_SAMPLING.steps, int_param(1, 1000, 'DDIM steps per subgoal (paper: 50)')),
     'text_scale': (_SAMPLING.text_scale, float_param(0.0, 20.0, 'text guidance scale s_txt')),
     'image_scale': (_SAMPLING.image_scale, float_param(0.0, 20.0, 'image guidance scale s_img')),
-    'seed': (_SAMPLING.seed, int_param(0, 2 ** 31 - 1, 'subgoal i of an episode samples with seed + i')),
+    'seed': (_SAMPLING.seed, int_param(0, 2 ** 31 - 1, 'with the episode\'s first frame and i, the seed of subgoal i')),
     'candidates': (_SAMPLING.candidates, int_param(1, 64, 'samples per subgoal; above 1 the medoid in M is '
                                                          'published (costs about K times the sampling)')),
     'history_merge': (0.0, float_param(0.0, 1.0, 'similarity in M at which a request\'s frame replaces the '

@@ -68,6 +68,23 @@ def test_planner_grows_the_history_and_is_seeded(parts, text):
     assert np.array_equal(planner.next(FRAME).image, b.image)
 
 
+def test_each_episode_draws_its_noise_from_its_first_frame(parts, text, monkeypatch):
+    model, encoder = parts
+    other = np.random.default_rng(5).integers(0, 256, FRAME.shape, dtype=np.uint8)
+    seeds = []
+    real = core.sample
+    monkeypatch.setattr(core, 'sample', lambda *a, **kw: seeds.append(kw['seed']) or real(*a, **kw))
+    planner = SubgoalPlanner(model, encoder, text, SamplingConfig(steps=1, seed=3))
+    for first, second in ((FRAME, other), (other, FRAME), (FRAME, FRAME)):
+        planner.begin('open the drawer')
+        planner.next(first), planner.next(second)
+    start_a, start_b, again = seeds[0:2], seeds[2:4], seeds[4:6]
+    assert start_a == again  # the same first frame replays the same noise, later frames do not matter
+    assert len(set(start_a + start_b)) == 4  # another start, another index: another seed
+    assert start_a == [core.subgoal_seed(3, FRAME, i) for i in (0, 1)]
+    assert core.subgoal_seed(4, FRAME, 0) != start_a[0]
+
+
 def test_the_planner_samples_with_eta_from_its_seed(parts, text):
     model, encoder = parts
     made = []
@@ -117,7 +134,7 @@ def test_a_frame_like_the_last_history_point_replaces_it_when_merging(parts, tex
     made = [planner.next(frame) for frame in (FRAME, FRAME, other, other)]
     assert [g.history_len for g in made] == [1, 1, 2, 2]  # a robot standing still adds no progress
     assert [g.index for g in made] == [0, 1, 2, 3] and planner.count == 4
-    assert not np.array_equal(made[0].image, made[1].image)  # subgoal i still samples with seed + i
+    assert not np.array_equal(made[0].image, made[1].image)  # subgoal i still samples with its own seed
     plain = SubgoalPlanner(model, encoder, text, SamplingConfig(steps=2))
     plain.begin('open the drawer')
     assert [plain.next(frame).history_len for frame in (FRAME, FRAME, other, other)] == [1, 2, 3, 4]
