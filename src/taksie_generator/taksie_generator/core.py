@@ -38,7 +38,7 @@ class SamplingConfig:
     steps: int = 10
     text_scale: float = TEXT_SCALE
     image_scale: float = IMAGE_SCALE
-    seed: int = 0  # with the episode's first frame and the subgoal's index: subgoal_seed
+    seed: int = 0  # with the episode's key and the subgoal's index: subgoal_seed
     negative_prompts: bool = True  # antonym negative prompts from the task table (ablation: off)
     progress: bool = True  # the GRU reads the history (ablation "w/o progress encoder": empty history)
     candidates: int = 1  # samples per subgoal; above 1 the medoid in M is kept
@@ -85,10 +85,13 @@ def check_frame(frame: np.ndarray) -> np.ndarray:
     return frame
 
 
-def subgoal_seed(seed: int, first_frame: np.ndarray, index: int) -> int:
-    """The sampling seed of subgoal ``index`` of an episode whose first request came with
-    ``first_frame``: drawn from ``seed``, a CRC-32 of that frame's bytes and ``index``."""
-    key = zlib.crc32(np.ascontiguousarray(first_frame).tobytes())
+def episode_key(first_frame: np.ndarray) -> int:
+    """What tells an episode's noise apart: a CRC-32 of the frame of its first request."""
+    return zlib.crc32(np.ascontiguousarray(first_frame).tobytes())
+
+
+def subgoal_seed(seed: int, key: int, index: int) -> int:
+    """The sampling seed of subgoal ``index`` of the episode with :func:`episode_key` ``key``."""
     return int(np.random.SeedSequence([seed, key, index]).generate_state(1)[0])
 
 
@@ -123,7 +126,7 @@ class SubgoalPlanner:
         self.instruction: str | None = None
         self._features: list[np.ndarray] = []  # M of the history's frames
         self._made = 0  # subgoals made in this episode
-        self._first: np.ndarray | None = None  # the frame of the episode's first request
+        self._key: int | None = None  # episode_key of the episode's first request
         self._tokens = self._negative = None
 
     @property
@@ -145,7 +148,7 @@ class SubgoalPlanner:
         self._tokens = (tokens[:1], mask[:1])
         self._negative = (tokens[1], mask[1], negative)
         self.instruction = instruction
-        self._features, self._made, self._first = [], 0, None
+        self._features, self._made, self._key = [], 0, None
 
     def next(self, frame: np.ndarray, *, interrupt: Callable[[], bool] | None = None) -> Subgoal:
         """The next subgoal from the current camera ``frame`` (uint8 ``(H, W, 3)``, any size).
@@ -157,7 +160,7 @@ class SubgoalPlanner:
         if self.instruction is None:
             raise ValueError('no instruction: call begin() first')
         frame = check_frame(frame)
-        first = frame if self._first is None else self._first
+        key = episode_key(frame) if self._key is None else self._key
         start = time.perf_counter()
         cfg, s = self.model.config, self.sampling
         feature = self.encoder.embed(frame[None])[0].astype(np.float32)
@@ -173,9 +176,9 @@ class SubgoalPlanner:
         images = sample(self.model, self.scheduler, current, tokens.expand(k, -1, -1), mask.expand(k, -1),
                         neg_tokens, neg_mask, torch.as_tensor(history)[None].expand(k, -1, -1),
                         torch.tensor([history_len] * k), steps=s.steps, text_scale=s.text_scale,
-                        image_scale=s.image_scale, seed=subgoal_seed(s.seed, first, self._made), eta=s.eta,
+                        image_scale=s.image_scale, seed=subgoal_seed(s.seed, key, self._made), eta=s.eta,
                         interrupt=interrupt).numpy()
         image = images[medoid(self.encoder, images)]
-        self._features, self._made, self._first = features, self._made + 1, first
+        self._features, self._made, self._key = features, self._made + 1, key
         return Subgoal(image, self._made - 1, self.instruction, negative, history_len,
                        time.perf_counter() - start)

@@ -81,8 +81,8 @@ def test_each_episode_draws_its_noise_from_its_first_frame(parts, text, monkeypa
     start_a, start_b, again = seeds[0:2], seeds[2:4], seeds[4:6]
     assert start_a == again  # the same first frame replays the same noise, later frames do not matter
     assert len(set(start_a + start_b)) == 4  # another start, another index: another seed
-    assert start_a == [core.subgoal_seed(3, FRAME, i) for i in (0, 1)]
-    assert core.subgoal_seed(4, FRAME, 0) != start_a[0]
+    assert start_a == [core.subgoal_seed(3, core.episode_key(FRAME), i) for i in (0, 1)]
+    assert core.subgoal_seed(4, core.episode_key(FRAME), 0) != start_a[0]
 
 
 def test_the_planner_samples_with_eta_from_its_seed(parts, text):
